@@ -10,6 +10,12 @@ import sys
 
 from xrm_teleop.errors import XrmError
 
+DESCRIPTION = (
+    "Simulated XRM teleoperation with haptic feedback from learned predictions "
+    "(Parker, Edwards & Pilarski): pilot sessions, in-silico studies and trial review. "
+    "`xrm-teleop COMMAND -h` explains a command."
+)
+
 # command -> (module of this package with add_arguments/run, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("demo", "run the main job on embedded defaults (headless, no hardware)"),
@@ -70,7 +76,7 @@ def _configure_output(verbose: bool) -> None:
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The parser; with ``only``, just that subcommand's module is imported (fast start)."""
-    parser = argparse.ArgumentParser(prog="xrm-teleop", description=__doc__)
+    parser = argparse.ArgumentParser(prog="xrm-teleop", description=DESCRIPTION)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in SUBCOMMANDS.items():

@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pyarrow.parquet as pq
 
-from xrm_teleop.analysis.metrics import known_contact
 from xrm_teleop.events import EventLog
 from xrm_teleop.experiment.recording import TRIAL_SCHEMA, TrialRecorder, read_trial_table
+from xrm_teleop.predict.thresholds import wall_contact
 from xrm_teleop.signals import Cue, JointCommand, Prediction, ServoReadings, StickSample
-from xrm_teleop.trial_table import NULLABLE_COLUMNS, ColumnBuffer, row_values
+from xrm_teleop.trial_table import NULLABLE_COLUMNS, ColumnBuffer, known_contact, row_values
 
 
 def readings(contact: bool | None, load: int = 0) -> ServoReadings:
@@ -97,3 +97,21 @@ def test_simulated_arm_table_has_no_validity_buffer(tmp_path):
     contact = pq.read_table(tmp_path / "t.parquet").column("contact").combine_chunks()
     assert contact.buffers()[0] is None
     assert contact.to_pylist() == [k % 3 == 0 for k in range(10)]
+
+
+def test_wall_pushes_are_inferred_alike_in_memory_and_from_parquet(tmp_path):
+    """Calibration reads a real arm's training table from memory while the disk refuses it:
+    the masked in-memory column must not pass for ground truth ("contact everywhere")."""
+    loads = [40 + (k % 7) for k in range(60)] + [900] * 5 + [40] * 10
+    recorder = TrialRecorder(tmp_path / "t", {"task": "training"}, rerun=False)
+    for k, load in enumerate(loads):
+        recorder.log(
+            k, k * 0.05, StickSample(), JointCommand(0, 0.0), readings(None, load),
+            Prediction(), Cue(), False,
+        )  # fmt: skip
+    in_memory = recorder.columns()
+    recorder.close(True)
+    from_disk, _ = read_trial_table(tmp_path / "t.parquet")
+    expected = [load == 900 for load in loads]
+    assert wall_contact(in_memory).tolist() == expected
+    assert wall_contact(from_disk).tolist() == expected

@@ -124,6 +124,25 @@ def row_values(
     )
 
 
+def known_contact(contact: Any) -> np.ndarray | None:
+    """Ground-truth contact per tick, or None when it is unknown.
+
+    Unknown: no column, or any tick null (None) or NaN, as a real arm records it. A partly
+    known column counts as unknown too: contacts counted on the known ticks alone would look
+    like fewer contacts, not like missing data.
+    """
+    if contact is None:
+        return None
+    values = np.asarray(contact)
+    # pyarrow hands a column holding nulls over as objects; ColumnBuffer, as a masked float
+    # array whose data holds NaN for them
+    if values.dtype == object:
+        values = np.array([np.nan if v is None else v for v in values], dtype=float)
+    if values.dtype.kind == "f" and np.isnan(values).any():
+        return None
+    return values.astype(bool)
+
+
 class ColumnBuffer:
     """Preallocated column arrays that grow by doubling; cheap per-tick appends.
 

@@ -10,11 +10,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from xrm_teleop.analysis.load import Trial
 from xrm_teleop.config import check
 from xrm_teleop.sim.servo import is_cw, magnitude
+from xrm_teleop.trial_table import known_contact
 
 NAN = float("nan")
 # TrialMetrics fields that need ground-truth contact: NaN ("n/a" in the report) without it.
@@ -170,23 +170,6 @@ def false_alarms(
             continue
         count += not hit.any()
     return count
-
-
-def known_contact(contact: ArrayLike | None) -> np.ndarray | None:
-    """Ground-truth contact per tick, or None when it is unknown.
-
-    Unknown: no column, or any tick null (None) or NaN, as a real arm records it. A partly
-    known column counts as unknown too: contacts counted on the known ticks alone would look
-    like fewer contacts, not like missing data.
-    """
-    if contact is None:
-        return None
-    values = np.asarray(contact)
-    if values.dtype == object:  # pyarrow hands a column holding nulls over as objects
-        values = np.array([np.nan if v is None else v for v in values], dtype=float)
-    if values.dtype.kind == "f" and np.isnan(values).any():
-        return None
-    return values.astype(bool)
 
 
 @dataclass(frozen=True)

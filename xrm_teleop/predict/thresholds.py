@@ -24,6 +24,7 @@ from xrm_teleop.errors import ConfigError, DataError
 from xrm_teleop.paper import PAPER_THRESHOLDS
 from xrm_teleop.signals import JOINTS
 from xrm_teleop.sim.servo import magnitude
+from xrm_teleop.trial_table import known_contact
 
 ThresholdSource = Literal["paper", "auto"]
 
@@ -149,12 +150,6 @@ def _stats(x: np.ndarray, q: float) -> SignalStats:
 INFERRED_CONTACT_SDS = 6.0
 
 
-def contact_is_known(columns: dict[str, np.ndarray]) -> bool:
-    """False when the table's ``contact`` holds nulls (a real arm cannot see the walls)."""
-    contact = np.asarray(columns["contact"])
-    return contact.dtype != object or not any(v is None for v in contact)
-
-
 def inferred_contact_load(columns: dict[str, np.ndarray], joint: str = "shoulder") -> float:
     """The load magnitude above which a moving tick counts as pushing a wall (real arm)."""
     load = magnitude(np.asarray(columns[f"{joint}_load"]).astype(np.int64)).astype(float)
@@ -168,26 +163,36 @@ def inferred_contact_load(columns: dict[str, np.ndarray], joint: str = "shoulder
 def wall_contact(columns: dict[str, np.ndarray], joint: str = "shoulder") -> np.ndarray:
     """Ground-truth contact where the table has it; otherwise loads that stand out as wall
     pushes (``inferred_contact_load``), so calibration never takes a push for noise."""
-    if contact_is_known(columns):
-        return np.asarray(columns["contact"], dtype=bool)
+    known = known_contact(columns["contact"])
+    if known is not None:
+        return known
     load = magnitude(np.asarray(columns[f"{joint}_load"]).astype(np.int64))
     return load > inferred_contact_load(columns, joint)
 
 
-def free_motion_mask(columns: dict[str, np.ndarray], joint: str = "shoulder") -> np.ndarray:
-    """Ticks of motion through free space: no contact and the joint moving (speed != 0)."""
+def free_motion_mask(
+    columns: dict[str, np.ndarray], joint: str = "shoulder", contact: np.ndarray | None = None
+) -> np.ndarray:
+    """Ticks of motion through free space: no contact and the joint moving (speed != 0).
+    ``contact``: ``wall_contact`` of these columns, when the caller has it already."""
     speed = magnitude(np.asarray(columns[f"{joint}_speed"]).astype(np.int64))
-    return ~wall_contact(columns, joint) & (speed > 0)
+    if contact is None:
+        contact = wall_contact(columns, joint)
+    return ~contact & (speed > 0)
 
 
 def free_space_mask(
-    columns: dict[str, np.ndarray], joint: str = "shoulder", margin: int = 32
+    columns: dict[str, np.ndarray],
+    joint: str = "shoulder",
+    margin: int = 32,
+    contact: np.ndarray | None = None,
 ) -> np.ndarray:
     """Ticks whose position is in free space: no contact, and at least ``margin`` position
     units from every position where contact was seen in this table (the experimenter could
     see the arm, so ground-truth ``contact`` is fair for calibration; a real arm's table has
     none, and ``wall_contact`` infers it from the load)."""
-    contact = wall_contact(columns, joint)
+    if contact is None:
+        contact = wall_contact(columns, joint)
     pos = np.asarray(columns[f"{joint}_position"]).astype(np.int64)
     mask = ~contact
     if contact.any() and margin > 0:
@@ -220,8 +225,11 @@ def calibrate_thresholds(
     cfg = config or CalibrationConfig()
     cfg.validate()
     load, preds = _signals(training_columns, cfg, prediction)
-    load_noise = load[free_motion_mask(training_columns, cfg.joint)]
-    pred_noise = preds[free_space_mask(training_columns, cfg.joint, cfg.free_space_margin)]
+    contact = wall_contact(training_columns, cfg.joint)
+    load_noise = load[free_motion_mask(training_columns, cfg.joint, contact)]
+    pred_noise = preds[
+        free_space_mask(training_columns, cfg.joint, cfg.free_space_margin, contact)
+    ]
     for what, x in (("load (free motion)", load_noise), ("prediction (free space)", pred_noise)):
         if x.size < cfg.min_samples:
             raise DataError(
@@ -232,7 +240,7 @@ def calibrate_thresholds(
     load_stats = _stats(load_noise, cfg.quantile)
     pred_stats = _stats(pred_noise, cfg.quantile)
     rule = _rule_text(cfg)
-    if not contact_is_known(training_columns):
+    if known_contact(training_columns["contact"]) is None:
         cutoff = inferred_contact_load(training_columns, cfg.joint)
         rule += f"; contact inferred from load > {cutoff:.0f} (the table has none)"
     reactive = _pick(load_stats, cfg)

@@ -20,6 +20,7 @@ from xrm_teleop.sim.controller import Controller
 from xrm_teleop.sim.loop import RealTimeClock, Rig, make_rig, run_trial
 from xrm_teleop.sim.servo import magnitude
 from xrm_teleop.sim.stages import ArmStage
+from xrm_teleop.trial_table import known_contact
 
 
 def run_sweep(
@@ -59,8 +60,7 @@ def summary_table(cols: dict) -> str:
     bins = cols["shoulder_position"] // 32
     load = cols["shoulder_load_magnitude"]
     elbow = magnitude(cols["elbow_load"])
-    # a real arm's contact column holds nulls (a masked float array in memory): unknown
-    contact = cols["contact"] if cols["contact"].dtype == bool else None
+    contact = known_contact(cols["contact"])  # None on a real arm: it cannot see the walls
     reactive, alarm = PAPER_THRESHOLDS["reactive"], PAPER_THRESHOLDS["training"]
     servo = "Shoulder AX-12A" if contact is not None else "Shoulder servo"
     table = Table(title=f"{servo} by position bin (raw units)")

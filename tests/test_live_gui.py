@@ -3,6 +3,7 @@ opens quietly, without the debug panels, with the camera on the arm and its box.
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import subprocess
@@ -14,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from xrm_teleop.errors import DeviceError
+from xrm_teleop.quiet import native_output_to_log
 from xrm_teleop.sim import gui_view
 from xrm_teleop.sim.arm import Arm
 
@@ -35,13 +37,17 @@ def test_a_display_that_does_not_answer_is_refused_not_fatal(monkeypatch):
         Arm(gui=True)
 
 
-def test_silencing_hides_c_level_output_and_restores_it(capfd):
-    with gui_view.native_output_silenced():
-        os.write(1, b"chatter on fd 1\n")
-        os.write(2, b"chatter on fd 2\n")
-    os.write(1, b"after\n")
+def test_c_level_chatter_goes_to_the_debug_log_and_the_console_comes_back(capfd, caplog):
+    with caplog.at_level(logging.DEBUG, logger="xrm_teleop.native"):
+        with native_output_to_log("pybullet GUI"):
+            os.write(1, b"chatter on fd 1\n")
+            os.write(2, b"chatter on fd 2\n")
+        os.write(1, b"after\n")
     out, err = capfd.readouterr()
-    assert out == "after\n" and err == ""
+    assert out == "after\n"
+    assert err == ""
+    logged = [r.getMessage() for r in caplog.records]
+    assert logged == ["pybullet GUI: chatter on fd 1", "pybullet GUI: chatter on fd 2"]
 
 
 CHILD = textwrap.dedent(

@@ -16,9 +16,10 @@ from pathlib import Path
 from xrm_teleop.assets import URDF_DIR
 from xrm_teleop.config import check
 from xrm_teleop.errors import DeviceError
+from xrm_teleop.quiet import native_output_to_log
 from xrm_teleop.signals import JOINTS
 from xrm_teleop.sim.bullet import pybullet as p
-from xrm_teleop.sim.gui_view import connect_gui, frame_camera, native_output_silenced
+from xrm_teleop.sim.gui_view import connect_gui, frame_camera
 from xrm_teleop.sim.servo import ServoBank, position_to_rad
 
 # The box centre line sits at shoulder Present Position 496, not 512: the paper's free travel
@@ -73,7 +74,7 @@ class Arm:
         self.client = connect_gui() if gui else p.connect(p.DIRECT)
         self.gui = gui
         self.dt = self.config.period_s / self.config.substeps
-        with native_output_silenced() if gui else contextlib.nullcontext():
+        with native_output_to_log("pybullet GUI") if gui else contextlib.nullcontext():
             self._load()  # the GUI prints GL details while it loads the first meshes
         if gui:
             frame_camera(self.client, (self.body, self.box))
@@ -198,7 +199,7 @@ class Arm:
     def close(self) -> None:
         if self.client is not None and p.isConnected(self.client):
             # a GUI's disconnect prints its thread shutdown
-            with native_output_silenced() if self.gui else contextlib.nullcontext():
+            with native_output_to_log("pybullet GUI") if self.gui else contextlib.nullcontext():
                 p.disconnect(self.client)
         self.client = None
 

@@ -7,15 +7,13 @@ arm and its box.
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import ctypes.util
 import math
 import os
-import sys
-from collections.abc import Iterator
 
 from xrm_teleop.errors import DeviceError
+from xrm_teleop.quiet import native_output_to_log
 from xrm_teleop.sim.bullet import pybullet as p
 
 GUI_WINDOW = "--width=1200 --height=800"
@@ -25,38 +23,6 @@ CAMERA_PITCH_DEG = -55.0
 # distance = margin x (radius of the arm and box's bounding box) / tan(half the field of view)
 CAMERA_MARGIN = 0.9
 GUI_FLAGS = "`session --view` or `sweep --gui`"
-
-
-@contextlib.contextmanager
-def native_output_silenced() -> Iterator[None]:
-    """Send what C code writes to fd 1 and 2 to /dev/null for the duration of the block.
-
-    A PyBullet GUI prints some 30 lines of GL context and thread start-up when it connects
-    and as many of thread shutdown when it disconnects, with printf: Python's sys.stdout
-    cannot catch it, and it would land in the middle of the experimenter console.
-    """
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(Exception):
-            stream.flush()
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-    except OSError:
-        yield
-        return
-    saved = []
-    try:
-        for fd in (1, 2):
-            try:
-                saved.append((fd, os.dup(fd)))
-                os.dup2(devnull, fd)
-            except OSError:  # no such fd (a daemon): nothing to hide
-                continue
-        yield
-    finally:
-        for fd, copy in saved:
-            os.dup2(copy, fd)
-            os.close(copy)
-        os.close(devnull)
 
 
 def check_gui_display() -> None:
@@ -91,7 +57,7 @@ def check_gui_display() -> None:
 def connect_gui() -> int:
     """A PyBullet GUI client with the debug panels hidden (quietly)."""
     check_gui_display()
-    with native_output_silenced():
+    with native_output_to_log("pybullet GUI"):  # GL and thread start-up notes
         client = p.connect(p.GUI, options=GUI_WINDOW)
         # the explorer, parameter and synthetic-camera panels cover a third of the window
         # and show nothing about this arm

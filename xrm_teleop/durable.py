@@ -167,12 +167,8 @@ class DiskGuard:
         """Retry everything pending (without ``heavy``: only the light items, as from inside
         a trial's tick); True when nothing is pending any more."""
         for item in list(self.pending.values()):
-            if item.heavy and not heavy:
-                continue
-            with contextlib.suppress(OSError):
-                item.retry()
-                del self.pending[item.path]
-                self.recovered(item.path)
+            if heavy or not item.heavy:
+                self.attempt(item)  # a pending path has warned already: no second warning
         return not self.pending
 
     def give_up(self, path: Path, why: str) -> None:

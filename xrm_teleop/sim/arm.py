@@ -9,7 +9,6 @@ including what wall contact forces on it.
 from __future__ import annotations
 
 import contextlib
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -208,8 +207,3 @@ class Arm:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def angle_deg_from_centre(raw: int) -> float:
-    """Shoulder angle from the box centre line (SHOULDER_CENTRE_RAW), degrees."""
-    return math.degrees(position_to_rad(raw) - position_to_rad(SHOULDER_CENTRE_RAW))

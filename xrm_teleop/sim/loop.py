@@ -28,7 +28,7 @@ from xrm_teleop.signals import (
 )
 from xrm_teleop.sim.arm import Arm
 from xrm_teleop.sim.controller import Controller
-from xrm_teleop.sim.servo import ServoBank
+from xrm_teleop.sim.servo import ServoBank, ServoConfig
 from xrm_teleop.sim.stages import (
     ArmStage,
     InputSource,
@@ -41,6 +41,7 @@ from xrm_teleop.sim.stages import (
     Recorder,
     TactorRenderer,
 )
+from xrm_teleop.sim.xrm import SimulatedXRM
 
 
 # ---- clocks ----------------------------------------------------------------------------------
@@ -297,14 +298,11 @@ def run_trial(
 def make_rig(
     input_source: InputSource,
     arm: Arm | None = None,
-    servo_config=None,
+    servo_config: ServoConfig | None = None,
     controller: Controller | None = None,
     seed: int = 0,
     **stages,
 ) -> Rig:
     """A rig on the simulated XRM (``arm``: its physics) with the trivial stages unless given."""
-    from xrm_teleop.sim.servo import ServoConfig
-    from xrm_teleop.sim.xrm import SimulatedXRM
-
     xrm = SimulatedXRM(arm or Arm(), ServoBank(servo_config or ServoConfig(), seed=seed))
     return Rig(input=input_source, controller=controller or Controller(), arm=xrm, **stages)

@@ -8,25 +8,17 @@ are the defaults of ``predict.learner.LearnerConfig``; the 50 ms tick is
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
+# The four 5-minute tasks, in the paper's order, and the feedback policy each runs (same order).
 TaskKind = Literal["training", "no_feedback", "reactive", "predictive"]
 PolicyName = Literal["training", "none", "reactive", "predictive"]
-
-# The four 5-minute tasks, in the paper's order.
-TASKS: tuple[str, ...] = ("training", "no_feedback", "reactive", "predictive")
-# Blindfold and music: the subject cannot see or hear the arm.
-BLIND_TASKS: tuple[str, ...] = ("no_feedback", "reactive", "predictive")
+TASKS: tuple[str, ...] = get_args(TaskKind)
+POLICIES: tuple[str, ...] = get_args(PolicyName)
+FEEDBACK_OF_TASK: dict[str, str] = dict(zip(TASKS, POLICIES, strict=True))
+# Blindfold and music after training: the subject cannot see or hear the arm.
+BLIND_TASKS: tuple[str, ...] = TASKS[1:]
 TASK_SECONDS = 300.0
-
-# The feedback policy each task runs.
-FEEDBACK_OF_TASK: dict[str, str] = {
-    "training": "training",
-    "no_feedback": "none",
-    "reactive": "reactive",
-    "predictive": "predictive",
-}
-POLICIES: tuple[str, ...] = tuple(FEEDBACK_OF_TASK.values())
 
 # Published thresholds. Training and reactive compare the shoulder's Present Load magnitude
 # (raw 0-1023, "more than 420 out of 1024"); predictive compares the prediction w.x (the

@@ -150,10 +150,15 @@ def _stats(x: np.ndarray, q: float) -> SignalStats:
 INFERRED_CONTACT_SDS = 6.0
 
 
+def _magnitude_of(columns: dict[str, np.ndarray], name: str) -> np.ndarray:
+    """A raw load or speed column's magnitude (direction bit off), as int64."""
+    return magnitude(np.asarray(columns[name]).astype(np.int64))
+
+
 def inferred_contact_load(columns: dict[str, np.ndarray], joint: str = "shoulder") -> float:
     """The load magnitude above which a moving tick counts as pushing a wall (real arm)."""
-    load = magnitude(np.asarray(columns[f"{joint}_load"]).astype(np.int64)).astype(float)
-    speed = magnitude(np.asarray(columns[f"{joint}_speed"]).astype(np.int64))
+    load = _magnitude_of(columns, f"{joint}_load").astype(float)
+    speed = _magnitude_of(columns, f"{joint}_speed")
     moving = load[speed > 0] if (speed > 0).any() else load
     median = float(np.median(moving)) if moving.size else 0.0
     mad_sd = 1.4826 * float(np.median(np.abs(moving - median))) if moving.size else 0.0
@@ -166,7 +171,7 @@ def wall_contact(columns: dict[str, np.ndarray], joint: str = "shoulder") -> np.
     known = known_contact(columns["contact"])
     if known is not None:
         return known
-    load = magnitude(np.asarray(columns[f"{joint}_load"]).astype(np.int64))
+    load = _magnitude_of(columns, f"{joint}_load")
     return load > inferred_contact_load(columns, joint)
 
 
@@ -175,7 +180,7 @@ def free_motion_mask(
 ) -> np.ndarray:
     """Ticks of motion through free space: no contact and the joint moving (speed != 0).
     ``contact``: ``wall_contact`` of these columns, when the caller has it already."""
-    speed = magnitude(np.asarray(columns[f"{joint}_speed"]).astype(np.int64))
+    speed = _magnitude_of(columns, f"{joint}_speed")
     if contact is None:
         contact = wall_contact(columns, joint)
     return ~contact & (speed > 0)
@@ -273,7 +278,7 @@ def _signals(
         missing.append("prediction")
     if missing:
         raise DataError(f"calibrate_thresholds: training table lacks columns {missing}")
-    load = magnitude(np.asarray(columns[f"{cfg.joint}_load"]).astype(np.int64))
+    load = _magnitude_of(columns, f"{cfg.joint}_load")
     preds = np.asarray(prediction if prediction is not None else columns["prediction"])
     if preds.shape != load.shape:
         raise DataError(

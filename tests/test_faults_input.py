@@ -168,6 +168,27 @@ def test_study_arguments_are_checked_before_the_output_folder_exists(tmp_path, c
     assert not out.exists()
 
 
+CALIBRATE_ATTACKS = {
+    ("--seconds", "nan"): "--seconds: nan: must be a positive, finite",
+    ("--sweep-seconds", "inf"): "--sweep-seconds: inf: must be a positive, finite",
+    ("--arm", "dxl:/dev/null", "--range-seconds", "nan"): "--range-seconds: nan: must be",
+    # the simulated arm however it is spelled: the stick's calibration, not the arm's
+    ("--arm", "SIM", "--input", "gamepad"): "calibrate supports di149[:PORT] only",
+}
+
+
+@pytest.mark.parametrize("args", CALIBRATE_ATTACKS)
+def test_calibrate_arguments_are_refused_before_any_device_opens(tmp_path, capsys, args):
+    try:
+        code = main(["calibrate", "--input", "di149:/dev/null", *args, "--rig-name", "r",
+                     "--calibration-dir", str(tmp_path / "cal")])
+    except SystemExit as exc:  # argparse's own refusal: a usage line, exit 2
+        code = exc.code
+    err = _one_line_error(capsys, code)
+    assert CALIBRATE_ATTACKS[args] in err
+    assert not (tmp_path / "cal").exists()
+
+
 def test_study_out_is_never_reused_nor_a_file(tmp_path):
     used = tmp_path / "used"
     used.mkdir()

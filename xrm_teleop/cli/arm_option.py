@@ -82,8 +82,6 @@ def run_arm_calibration(args: argparse.Namespace, rig_path: Path | None) -> int:
 
     if wants_check(args):
         return run_check(args, rig_path)
-    if not args.range_seconds > 0:
-        raise ConfigError("--range-seconds: must be > 0")
     config = arm_config(args, rig_path)
     print(
         f"Torque goes OFF on every joint. For the next {args.range_seconds:g} s move each joint "

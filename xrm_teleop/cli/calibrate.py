@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TextIO
 
+from xrm_teleop.cli.args import seconds
 from xrm_teleop.cli.arm_option import add_arm_arguments, run_arm_calibration
 from xrm_teleop.devices.inputs.di149_calibration import (
     HOLD_S,
@@ -60,20 +61,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--seconds",
-        type=float,
+        type=seconds,
         default=HOLD_S,
         help=f"how long each rest or held push is sampled, s (default {HOLD_S:g})",
     )
     parser.add_argument(
         "--sweep-seconds",
-        type=float,
+        type=seconds,
         default=SWEEP_S,
         help=f"how long the sweep round the edge lasts, s (default {SWEEP_S:g})",
     )
     parser.add_argument("--min-deadzone", type=float, default=0.08, help="smallest deadzone saved")
     add_arm_arguments(parser)  # --arm dxl:PORT [--check]: the real arm instead of the stick
     parser.add_argument(
-        "--range-seconds", type=float, default=30.0, help="--arm dxl: time to move the joints, s"
+        "--range-seconds", type=seconds, default=30.0, help="--arm dxl: time to move the joints, s"
     )
 
 
@@ -151,18 +152,17 @@ def run(args: argparse.Namespace) -> int:
     """Calibrate the DI-149 stick and save the TOML; 0 on success."""
     from dataclasses import replace
 
+    from xrm_teleop.devices.arm import is_real_arm
     from xrm_teleop.devices.inputs import parse_spec
     from xrm_teleop.devices.inputs.di149 import Di149Config, Di149Input
     from xrm_teleop.devices.rig import load_rig
     from xrm_teleop.events import EventLog
 
-    if args.arm != "sim" or args.check or args.baud:  # --arm dxl:PORT: the arm, not the stick
+    if is_real_arm(args.arm) or args.check or args.baud:  # the arm, not the stick
         return run_arm_calibration(args, args.rig)
     kind, target = parse_spec(args.input)
     if kind != "di149":
         raise ConfigError(f"--input {args.input!r}: calibrate supports di149[:PORT] only")
-    if args.seconds <= 0 or args.sweep_seconds <= 0:
-        raise ConfigError("--seconds/--sweep-seconds: must be > 0")
     config = load_rig(args.rig).get("di149", Di149Config())
     if target:
         config = replace(config, port=target)

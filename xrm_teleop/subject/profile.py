@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from xrm_teleop.config import check, from_mapping, read_toml, to_mapping
+from xrm_teleop.durable import atomic_write
 from xrm_teleop.errors import ConfigError
 
 
@@ -183,9 +184,7 @@ def write_profile(profile: SubjectProfile, path: str | Path, *, overwrite: bool 
         f"# Simulated subject {profile.id} (pseudonymous; no real person). Parameter meanings,\n"
         "# units and human sources: docs/simulated-subject.md.\n"
     )
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(header + tomli_w.dumps(data), encoding="utf-8")
-    tmp.replace(path)  # never a half-written profile
+    atomic_write(path, (header + tomli_w.dumps(data)).encode("utf-8"))  # never half-written
     return path
 
 

@@ -37,7 +37,7 @@ from xrm_teleop.analysis.settings import (
     SubjectSettings,
     settings_record,
 )
-from xrm_teleop.analysis.stats import KEY_COMPARISON, json_safe
+from xrm_teleop.analysis.stats import KEY_COMPARISON, StatsResult, json_safe
 from xrm_teleop.analysis.tasks import ordered_tasks, task_label
 from xrm_teleop.errors import DataError
 
@@ -192,21 +192,20 @@ def _section_header(result: AnalysisResult) -> list[str]:
     ]
 
 
+def _condition_table(stats: StatsResult, subjects: list[str], digits: int = 4) -> list[str]:
+    """Per condition: n, mean, sd and each subject's value (``digits`` significant)."""
+    rows = []
+    for task in ordered_tasks(stats.conditions):
+        c = stats.conditions[task]
+        per_subject = [_fmt(c.per_subject.get(subj), digits) for subj in subjects]
+        rows.append([task_label(task), str(c.n), _fmt(c.mean, digits), _fmt(c.sd, digits),
+                     *per_subject])
+    return _md_table(["condition", "n", "mean", "sd", *subjects], rows)
+
+
 def _section_key_finding(result: AnalysisResult) -> list[str]:
     s = result.stats
-    table = _md_table(
-        ["condition", "n", "mean", "sd", *result.subjects],
-        [
-            [
-                task_label(t),
-                str(c.n),
-                _fmt(c.mean),
-                _fmt(c.sd),
-                *[_fmt(c.per_subject.get(subj)) for subj in result.subjects],
-            ]
-            for t, c in ((t, s.conditions[t]) for t in ordered_tasks(s.conditions))
-        ],
-    )
+    table = _condition_table(s, result.subjects)
     return [
         "## Key finding: summed shoulder load per condition (paper Fig. 3)",
         "",
@@ -433,19 +432,7 @@ def _section_workload(result: AnalysisResult) -> list[str]:
     if w is None:
         return []
     s = w.stats
-    table = _md_table(
-        ["condition", "n", "mean", "sd", *result.subjects],
-        [
-            [
-                task_label(t),
-                str(c.n),
-                _fmt(c.mean, 3),
-                _fmt(c.sd, 3),
-                *[_fmt(c.per_subject.get(subj), 3) for subj in result.subjects],
-            ]
-            for t, c in ((t, s.conditions[t]) for t in ordered_tasks(s.conditions))
-        ],
-    )
+    table = _condition_table(s, result.subjects, digits=3)
     return [
         f"## Workload ({w.questionnaire})",
         "",

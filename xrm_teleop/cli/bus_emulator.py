@@ -124,11 +124,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _status(core) -> None:
+    from xrm_teleop.devices.arm.control_table import TORQUE_ENABLE
+
     r = core.readings
-    torque = "".join(str(s.table[24]) for s in core.bus)
+    torque = "".join(str(s.table[TORQUE_ENABLE]) for s in core.bus)
+    loads = " ".join(f"{r.load_magnitude(j):4d}" for j in range(len(r.load)))
     line = (
         f"t {core.bus_time_s:7.1f} s | pos {' '.join(f'{p:4d}' for p in r.position)} | "
-        f"load {' '.join(f'{v & 0x3FF:4d}' for v in r.load)} | torque {torque} | "
+        f"load {loads} | torque {torque} | "
         f"contact {'YES' if r.contact else 'no '} | {core.stats['packets']} packets, "
         f"{core.stats['checksum_errors']} bad"
     )

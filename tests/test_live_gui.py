@@ -37,16 +37,28 @@ def test_a_display_that_does_not_answer_is_refused_not_fatal(monkeypatch):
         Arm(gui=True)
 
 
-def test_c_level_chatter_goes_to_the_debug_log_and_the_console_comes_back(capfd, caplog):
-    with caplog.at_level(logging.DEBUG, logger="xrm_teleop.native"):
+def test_c_level_chatter_goes_to_the_debug_log_and_the_console_comes_back(capfd, monkeypatch):
+    # a handler of our own, not propagated: other tests' CLI runs leave a stderr handler on root
+    records: list[logging.LogRecord] = []
+    catcher = logging.Handler(logging.DEBUG)
+    catcher.emit = records.append
+    native = logging.getLogger("xrm_teleop.native")
+    monkeypatch.setattr(native, "propagate", False)
+    level = native.level
+    native.setLevel(logging.DEBUG)  # setLevel, not the attribute: it clears logging's cache
+    native.addHandler(catcher)
+    try:
         with native_output_to_log("pybullet GUI"):
             os.write(1, b"chatter on fd 1\n")
             os.write(2, b"chatter on fd 2\n")
         os.write(1, b"after\n")
+    finally:
+        native.removeHandler(catcher)
+        native.setLevel(level)
     out, err = capfd.readouterr()
     assert out == "after\n"
     assert err == ""
-    logged = [r.getMessage() for r in caplog.records]
+    logged = [r.getMessage() for r in records]
     assert logged == ["pybullet GUI: chatter on fd 1", "pybullet GUI: chatter on fd 2"]
 
 

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncWrite, PacketHandler, PortHandler
 
-from xrm_teleop.devices.arm.control_table import BROADCAST_ID, TORQUE_ENABLE, word
+from xrm_teleop.devices.arm.control_table import BROADCAST_ID, TORQUE_ENABLE
 from xrm_teleop.devices.serial_link import open_port
 
 READ_POLL_S = 0.001  # longest a read blocks before the SDK checks its own timeout again
@@ -56,14 +56,11 @@ class BusPort(PortHandler):
         return True
 
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802
+        """The SDK's reply timeout, from the latency timer in use instead of its 16 ms."""
         self.packet_start_time = self.getCurrentTime()
         self.packet_timeout = (
             self.tx_time_per_byte * packet_length + 2.0 * self.latency_timer_ms + 2.0
         )
-
-    def reply_timeout_ms(self, packet_length: int) -> float:
-        """How long a reply of ``packet_length`` bytes is waited for."""
-        return self.tx_time_per_byte * packet_length + 2.0 * self.latency_timer_ms + 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,10 +135,6 @@ class DxlBus:
         ok = comm == COMM_SUCCESS and len(data) == length
         return Reply(ok, data if ok else b"", error, comm)
 
-    def read_word(self, ident: int, address: int) -> tuple[int | None, Reply]:
-        reply = self.read(ident, address, 2)
-        return (word(reply.data) if reply.ok else None), reply
-
     def write(self, ident: int, address: int, data: bytes) -> Reply:
         """WRITE, waiting for the status packet (the servo must have Status Return Level 2)."""
         comm, error = self.packets.writeTxRx(self.port, ident, address, len(data), list(data))
@@ -150,13 +143,6 @@ class DxlBus:
     def write_no_reply(self, ident: int, address: int, data: bytes) -> int:
         """WRITE without waiting (broadcast, or a servo with Status Return Level < 2)."""
         return self.packets.writeTxOnly(self.port, ident, address, len(data), list(data))
-
-    def reg_write(self, ident: int, address: int, data: bytes) -> Reply:
-        comm, error = self.packets.regWriteTxRx(self.port, ident, address, len(data), list(data))
-        return Reply(comm == COMM_SUCCESS, b"", error, comm)
-
-    def action(self, ident: int = BROADCAST_ID) -> int:
-        return self.packets.action(self.port, ident)
 
     def sync_write(self, address: int, length: int, data: dict[int, bytes]) -> int:
         """One broadcast SYNC_WRITE of ``length`` bytes at ``address`` per servo; no reply."""

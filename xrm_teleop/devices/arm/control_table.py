@@ -12,20 +12,9 @@ from dataclasses import dataclass
 # ---- Protocol 1.0 ------------------------------------------------------------------------
 HEADER = b"\xff\xff"
 BROADCAST_ID = 0xFE
-MAX_ID = 0xFD  # 0-253 address a servo; 254 is broadcast
 
 PING, READ, WRITE, REG_WRITE, ACTION, RESET = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 SYNC_WRITE, BULK_READ = 0x83, 0x92
-INSTRUCTION_NAMES = {
-    PING: "PING",
-    READ: "READ",
-    WRITE: "WRITE",
-    REG_WRITE: "REG_WRITE",
-    ACTION: "ACTION",
-    RESET: "RESET",
-    SYNC_WRITE: "SYNC_WRITE",
-    BULK_READ: "BULK_READ",
-}
 
 # Status error byte, bit -> name (docs/ax12.md, "Protocol 1.0 packets").
 ERR_VOLTAGE = 1 << 0
@@ -114,7 +103,6 @@ REGISTERS: tuple[Register, ...] = (
     Register(48, 2, "Punch", True, False, 0, 1023),
 )
 BY_ADDRESS: dict[int, Register] = {r.address: r for r in REGISTERS}
-BY_NAME: dict[str, Register] = {r.name: r for r in REGISTERS}
 
 # The addresses the code uses by name.
 MODEL_NUMBER, FIRMWARE, ID_ADDR, BAUD_RATE, RETURN_DELAY = 0, 2, 3, 4, 5
@@ -143,16 +131,6 @@ def register_at(address: int) -> Register | None:
         if low is not None and low.size == 2:
             return low
     return reg
-
-
-def baud_rate_bps(register_value: int) -> int:
-    """Baud Rate register -> bps: 2,000,000 / (value + 1) (docs/ax12.md)."""
-    return round(2_000_000 / (register_value + 1))
-
-
-def baud_register(bps: int) -> int:
-    """bps -> the Baud Rate register value that gives it (nearest)."""
-    return max(0, min(254, round(2_000_000 / bps) - 1))
 
 
 def word(data: bytes | bytearray | list[int], offset: int = 0) -> int:

@@ -36,6 +36,7 @@ ERROR_NAMES: dict[int, str] = {
 # Conditions of the servo itself (they persist while they last); the others describe the
 # instruction packet just answered.
 CONDITION_ERRORS = ERR_VOLTAGE | ERR_OVERHEAT | ERR_OVERLOAD
+PACKET_ERRORS = ERR_ANGLE | ERR_RANGE | ERR_CHECKSUM | ERR_INSTRUCTION
 
 
 def error_names(error: int) -> list[str]:

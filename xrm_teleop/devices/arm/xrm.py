@@ -38,19 +38,16 @@ from xrm_teleop.devices.arm import ArmFault
 from xrm_teleop.devices.arm.config import DxlArmConfig, check_start_pose
 from xrm_teleop.devices.arm.control_table import (
     CCW_ANGLE_LIMIT,
+    CONDITION_ERRORS,
     CW_ANGLE_LIMIT,
     CW_MARGIN,
-    ERR_ANGLE,
-    ERR_CHECKSUM,
     ERR_INSTRUCTION,
-    ERR_OVERHEAT,
-    ERR_OVERLOAD,
     ERR_RANGE,
-    ERR_VOLTAGE,
     FIRMWARE,
     GOAL_POSITION,
     MODEL_NAMES,
     MODEL_NUMBERS,
+    PACKET_ERRORS,
     PRESENT_POSITION,
     RETURN_DELAY,
     SHUTDOWN,
@@ -76,8 +73,6 @@ NEXT_STEPS = (
     "IDs, models and baud; `xrm-teleop calibrate --arm dxl:PORT --check` lists what answers "
     "(docs/xrm-first-contact.md)"
 )
-CONDITIONS = ERR_VOLTAGE | ERR_OVERHEAT | ERR_OVERLOAD  # the servo's state, not the packet's
-PACKET_ERRORS = ERR_ANGLE | ERR_RANGE | ERR_CHECKSUM | ERR_INSTRUCTION
 EEPROM_READ = 19  # addresses 0-18: model .. Shutdown, one READ per servo on connect
 RESET_TOLERANCE = 6  # Present Position units from the start pose that count as there
 
@@ -476,7 +471,7 @@ class DynamixelXRM:
 
     def _status(self, j: int, ident: int, error: int) -> None:
         """Report status errors by name (conditions at onset, packet errors once per task)."""
-        conditions = error & CONDITIONS
+        conditions = error & CONDITION_ERRORS
         new, gone = conditions & ~self._errors[j], self._errors[j] & ~conditions
         self._errors[j] = conditions
         who = _who(j, ident)

@@ -200,6 +200,19 @@ def test_reads_feed_the_handler_in_the_size_asked():
     assert sized.port.asked == [256]
 
 
+def test_the_handler_gets_the_time_the_read_returned():
+    class SlowPort(FakePort):
+        def read(self, n):
+            clock.t += 0.05  # blocked for the port's read timeout
+            return super().read(n)
+
+    link, handler, clock = make(SlowPort([b"x"]))
+    times = []
+    handler.received = lambda data, now_s: times.append(now_s)
+    link.step()
+    assert times == [0.05]
+
+
 def test_a_read_error_drops_once_and_reopens_every_retry_s():
     old, new = FakePort(fail_read=True), FakePort([b"back"])
     link, handler, clock = make(old, ports=[])

@@ -159,7 +159,8 @@ class LinkHandler(Protocol):
     """
 
     def received(self, data: bytes, now_s: float) -> None:
-        """Bytes read (b"" when none came in time); may ``drop`` the link (a stall, silence)."""
+        """Bytes read (b"" when none came in time), ``now_s`` when the read returned; may
+        ``drop`` the link (a stall, silence)."""
         ...
 
     def reopen(self) -> Any:
@@ -236,10 +237,10 @@ class ReconnectingLink:
             self.drop(f"I/O error: {exc!r}")
 
     def _step(self) -> None:
-        now = self._clock()
         with self.lock:
             port = self.port
         if port is None:
+            now = self._clock()
             if not self.closed and now >= self._next_retry_s:
                 self._next_retry_s = now + self.retry_s
                 self._reopen()
@@ -249,7 +250,8 @@ class ReconnectingLink:
         except READ_ERRORS as exc:
             self.drop(f"read: {exc}")
             return
-        self.handler.received(data, now)
+        # the time after the read: a read may block up to the port's timeout (DI-149: 50 ms)
+        self.handler.received(data, self._clock())
 
     def write(self, data: bytes) -> bool:
         """Write to the port; a failure drops the link. False when nothing was written."""

@@ -378,8 +378,9 @@ class Di149Input(InputDefaults):
     # -- serial_link.LinkHandler (called from the reader thread)
 
     def received(self, data: bytes, now_s: float) -> None:
-        """Keep the newest scan; a port that stays open but silent is reopened at once."""
-        now = time.monotonic()
+        """Keep the newest scan; a port that stays open but silent is reopened at once.
+
+        ``now_s`` is the link's time.monotonic() after the read, the clock read() ages by."""
         if data:
             try:
                 scans = self.decoder.feed(data)
@@ -388,7 +389,7 @@ class Di149Input(InputDefaults):
                 self.decoder.reset()
                 scans = []
             if scans:
-                scan = self._scan_to_volts(scans[-1], now)
+                scan = self._scan_to_volts(scans[-1], now_s)
                 with self._shared.lock:
                     self._shared.latest = scan
                 self._first_scan.set()
@@ -396,7 +397,7 @@ class Di149Input(InputDefaults):
         with self._shared.lock:
             latest = self._shared.latest
         last_s = max(latest.received_s if latest else 0.0, self._opened_s)
-        if now - last_s > self.config.stale_s + self.config.reopen_interval_s:
+        if now_s - last_s > self.config.stale_s + self.config.reopen_interval_s:
             # Stalled with the port still open: reopen and re-send the setup now, and call it
             # lost only if that fails.
             self._reopening = True

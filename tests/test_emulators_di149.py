@@ -197,3 +197,47 @@ def test_keys_pattern_needs_a_terminal(monkeypatch):
         with pytest.raises(ConfigError, match="not one: run it in a terminal"):
             cli.run(parser.parse_args(["--pattern", "keys"]))
     os.close(w)
+
+
+def test_the_keys_pattern_reads_the_shared_terminal_reader_until_q(capsys):
+    import os
+    import threading
+    import time
+
+    from xrm_teleop.cli import di149_emulator as cli
+    from xrm_teleop.devices.terminal_keys import TerminalKeys
+
+    master, slave = os.openpty()
+    stick = KeyStick(StickModel())
+    keys = TerminalKeys(fd=slave)
+    done = threading.Thread(target=cli._drive_by_keys, args=(stick, keys), daemon=True)
+    out = ""
+
+    def wait_for(ready) -> bool:
+        nonlocal out
+        deadline = time.monotonic() + 5.0
+        while not ready() and time.monotonic() < deadline:
+            time.sleep(0.01)
+            out += capsys.readouterr().out
+        return ready()
+
+    try:
+        done.start()
+        assert wait_for(lambda: keys._saved is not None)  # before cbreak a key waits for Enter
+        os.write(master, b"l")
+        assert wait_for(lambda: stick.mode == "l")
+        os.write(master, b"x")
+        assert wait_for(lambda: "unknown key 'x'" in out)
+        os.write(master, b"\x1b[A")  # an arrow: not one of this stick's keys
+        assert wait_for(lambda: "unknown key up" in out)
+        assert stick.mode == "l"  # neither changed what the stick does
+        os.write(master, b"q")
+        done.join(5.0)
+        assert not done.is_alive()
+        assert keys._saved is None  # the terminal mode was given back
+    finally:
+        if done.is_alive():
+            os.write(master, b"q")
+            done.join(5.0)
+        os.close(master)
+        os.close(slave)

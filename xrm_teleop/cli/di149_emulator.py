@@ -9,7 +9,6 @@ another terminal and follow its prompts here.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import select
 import sys
@@ -24,6 +23,7 @@ from xrm_teleop.devices.emulators.di149 import (
     circle_signal,
 )
 from xrm_teleop.devices.emulators.serve import Server
+from xrm_teleop.devices.terminal_keys import ARROWS, TerminalKeys, terminal_keys
 from xrm_teleop.errors import ConfigError
 
 
@@ -91,31 +91,27 @@ def _stdin_is_a_terminal() -> bool:
         return False
 
 
-def _drive_by_keys(stick: KeyStick) -> None:
-    """Read single keys (cbreak: no Enter needed, Ctrl-C still works) until q."""
-    import termios
-    import tty
-
-    fd = sys.stdin.fileno()
-    saved = termios.tcgetattr(fd)
-    tty.setcbreak(fd)
-    print(KEY_HELP, flush=True)
+def _drive_by_keys(stick: KeyStick, keys: TerminalKeys | None = None) -> None:
+    """Read single keys (``terminal_keys``: cbreak, so no Enter needed and Ctrl-C still
+    works) until q."""
+    keys = keys or terminal_keys()
     note = ""
     try:
-        while True:
-            sys.stdout.write(f"\r\x1b[K{stick.status()}{note}")
-            sys.stdout.flush()
-            ready, _, _ = select.select([fd], [], [], 0.1)
-            if not ready:
-                continue
-            for ch in os.read(fd, 64).decode("utf-8", "replace"):
-                if ch in "qQ":
-                    return
-                known = stick.press(ch)
-                if not ch.isspace():
-                    note = "" if known else f"   (unknown key {ch!r}: {KEY_HELP})"
+        with keys:
+            print(KEY_HELP, flush=True)
+            while True:
+                sys.stdout.write(f"\r\x1b[K{stick.status()}{note}")
+                sys.stdout.flush()
+                select.select([keys.fd], [], [], 0.1)  # a key, or time to redraw the status
+                for name, _ in keys.take_stick():
+                    if name in ARROWS:  # not this stick's keys; space and tab pass unnoticed
+                        note = f"   (unknown key {name}: {KEY_HELP})"
+                for ch in keys.take_chars():
+                    if ch in "qQ":
+                        return
+                    known = stick.press(ch)
+                    if not ch.isspace():
+                        note = "" if known else f"   (unknown key {ch!r}: {KEY_HELP})"
     finally:
-        with contextlib.suppress(Exception):
-            termios.tcsetattr(fd, termios.TCSADRAIN, saved)
         sys.stdout.write("\n")
         sys.stdout.flush()

@@ -620,6 +620,19 @@ def test_status_events_come_on_changes_only_with_their_fields():
     b.r.close()
 
 
+def test_the_status_words_are_made_only_when_the_state_changes(monkeypatch):
+    b = Bench()
+    made = []
+    words = b.r._status_words
+    monkeypatch.setattr(b.r, "_status_words", lambda *a: made.append(a[0]) or words(*a))
+    b.run(2.0)  # 400 reader rounds, the state unchanged
+    assert made == []
+    b.emu.corrupt(every=4)
+    b.run(1.0)
+    assert made and len(made) == len(states(b.events)) - 2  # one per change, no more
+    b.r.close()
+
+
 def test_a_few_naks_are_a_status_not_a_failure():
     b = Bench()
     b.run(0.5)

@@ -513,34 +513,39 @@ class SleeveRenderer:
                     failed_s=round(failed_s, 3),
                 )
             if self._failing_since is not None:
-                self._set_state("failing", f"sleeve failing: {naks} NAKs, cues not delivered")
+                state = "failing"
             elif self._watchdog:
-                self._set_state(
-                    "watchdog tripped",
-                    "sleeve watchdog tripped (or it reset): its outputs went off; reconfigured",
-                )
+                state = "watchdog tripped"
             elif naks:
-                self._set_state(
-                    "NAKs",
-                    f"sleeve NAKs: {naks} corrupted frame(s) in {cfg.nak_window_s:g} s "
-                    "(check the USB cable)",
-                )
-            elif self._ok_state == "back":
-                self._set_state("back", f"sleeve {cfg.url} back")
+                state = "NAKs"
             else:
-                hello = self.hello or {}
-                fw = hello.get("firmware")
-                about = (
-                    f"firmware {fw >> 8}.{fw & 0xFF}, watchdog {cfg.wd_ms} ms"
-                    if fw is not None
-                    else "no HELLO (older firmware?)"
-                )
-                self._set_state(
-                    "connected",
-                    f"sleeve {cfg.url}: connected, {about}",
-                    firmware=fw,
-                    wd_ms=cfg.wd_ms,
-                )
+                state = self._ok_state
+            if state != self.state:  # this runs every reader round: words only for a change
+                message, extra = self._status_words(state, naks)
+                self._set_state(state, message, **extra)
+
+    def _status_words(self, state: str, naks: int) -> tuple[str, dict[str, Any]]:
+        """The ``device_status`` message for ``state`` and the data it carries beyond it."""
+        cfg = self.config
+        if state == "failing":
+            return f"sleeve failing: {naks} NAKs, cues not delivered", {}
+        if state == "watchdog tripped":
+            return "sleeve watchdog tripped (or it reset): its outputs went off; reconfigured", {}
+        if state == "NAKs":
+            return (
+                f"sleeve NAKs: {naks} corrupted frame(s) in {cfg.nak_window_s:g} s "
+                "(check the USB cable)",
+                {},
+            )
+        if state == "back":
+            return f"sleeve {cfg.url} back", {}
+        fw = (self.hello or {}).get("firmware")
+        about = (
+            f"firmware {fw >> 8}.{fw & 0xFF}, watchdog {cfg.wd_ms} ms"
+            if fw is not None
+            else "no HELLO (older firmware?)"
+        )
+        return f"sleeve {cfg.url}: connected, {about}", {"firmware": fw, "wd_ms": cfg.wd_ms}
 
     def _set_state(self, state: str, message: str, **extra: Any) -> None:
         """Emit ``device_status`` when ``state`` differs from the last one reported."""

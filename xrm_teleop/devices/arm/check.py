@@ -30,6 +30,7 @@ from xrm_teleop.devices.arm.control_table import (
     TABLE_SIZE,
     TORQUE_ENABLE,
     error_names,
+    register_value,
     word,
 )
 from xrm_teleop.devices.arm.timing import estimate_tick_ms
@@ -58,10 +59,7 @@ class CheckReport:
         if joints:
             lines.append(f"{'addr':>4}  {'register':<22}" + "".join(f"{j:>9}" for j in joints))
             for reg in REGISTERS:
-                values = []
-                for j in joints:
-                    t = self.tables[j]
-                    values.append(word(t, reg.address) if reg.size == 2 else t[reg.address])
+                values = [register_value(self.tables[j], reg) for j in joints]
                 lines.append(
                     f"{reg.address:>4}  {reg.name:<22}" + "".join(f"{v:>9}" for v in values)
                 )

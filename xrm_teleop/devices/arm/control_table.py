@@ -138,5 +138,10 @@ def word(data: bytes | bytearray | list[int], offset: int = 0) -> int:
     return data[offset] | (data[offset + 1] << 8)
 
 
+def register_value(table: bytes | bytearray, reg: Register) -> int:
+    """``reg``'s value in a control table read from address 0 (a word for 2-byte ones)."""
+    return word(table, reg.address) if reg.size == 2 else table[reg.address]
+
+
 def le16(value: int) -> bytes:
     return bytes((value & 0xFF, (value >> 8) & 0xFF))

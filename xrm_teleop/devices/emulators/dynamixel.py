@@ -91,6 +91,7 @@ from xrm_teleop.devices.arm.control_table import (
     le16,
     packet,
     register_at,
+    register_value,
     word,
 )
 from xrm_teleop.signals import MAGNITUDE_MASK, ServoReadings
@@ -283,8 +284,7 @@ class BusServo:
         return self.table[ID_ADDR]
 
     def value(self, address: int) -> int:
-        reg = BY_ADDRESS[address]
-        return word(self.table, address) if reg.size == 2 else self.table[address]
+        return register_value(self.table, BY_ADDRESS[address])
 
     def _put(self, address: int, value: int) -> None:
         if BY_ADDRESS[address].size == 2:
@@ -344,7 +344,7 @@ class BusServo:
             if reg.address in seen:
                 continue
             seen.add(reg.address)
-            value = word(scratch, reg.address) if reg.size == 2 else scratch[reg.address]
+            value = register_value(scratch, reg)
             if not reg.low <= value <= reg.high:
                 return ERR_RANGE
             if locked and (reg.eeprom or (reg.address == LOCK and value == 0)):

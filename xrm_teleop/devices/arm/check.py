@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from xrm_teleop.devices.arm.config import DxlArmConfig
+from xrm_teleop.devices.arm.config import DxlArmConfig, servo_label
 from xrm_teleop.devices.arm.control_table import (
     CCW_ANGLE_LIMIT,
     CW_ANGLE_LIMIT,
@@ -107,8 +107,8 @@ def check_arm(config: DxlArmConfig, bus=None, rounds: int = 20) -> CheckReport:
 
 
 def _inspect(bus, config: DxlArmConfig, report: CheckReport) -> None:
-    for name, joint in zip(JOINTS, config.joints):
-        who = f"{name} servo (ID {joint.id})"
+    for j, (name, joint) in enumerate(zip(JOINTS, config.joints)):
+        who = servo_label(j, joint.id)
         model, reply = bus.ping(joint.id)
         if not reply.ok:
             report.problems.append(f"{who} does not answer ({reply.problem})")
@@ -204,7 +204,7 @@ def capture_ranges(
                 reply = bus.read(joint.id, PRESENT_POSITION, 2)
                 if not reply.ok:
                     raise DeviceError(
-                        f"{JOINTS[j]} servo (ID {joint.id}) does not answer ({reply.problem}); "
+                        f"{servo_label(j, joint.id)} does not answer ({reply.problem}); "
                         "run with --check first"
                     )
                 pos = word(reply.data)

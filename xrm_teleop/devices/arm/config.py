@@ -145,3 +145,8 @@ def check_start_pose(config: DxlArmConfig, pose: tuple[int, ...]) -> None:
             f"{name}.safe_range",
             f"[{lo}, {hi}] does not hold the start pose {value} (start_pose)",
         )
+
+
+def servo_label(joint: int, ident: int) -> str:
+    """How messages name a servo: joint ``joint`` (``signals.JOINTS`` order) with its ID."""
+    return f"{JOINTS[joint]} servo (ID {ident})"

@@ -35,7 +35,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from xrm_teleop.devices.arm import ArmFault
-from xrm_teleop.devices.arm.config import DxlArmConfig, check_start_pose
+from xrm_teleop.devices.arm.config import DxlArmConfig, check_start_pose, servo_label
 from xrm_teleop.devices.arm.control_table import (
     CCW_ANGLE_LIMIT,
     CONDITION_ERRORS,
@@ -91,10 +91,6 @@ class ServoInfo:
     shutdown: int
 
 
-def _who(joint: int, ident: int) -> str:
-    return f"{JOINTS[joint]} servo (ID {ident})"
-
-
 def connect(bus, config: DxlArmConfig) -> list[ServoInfo]:
     """Ping every configured ID and check its model; read its EEPROM. Refuses with the reasons.
 
@@ -106,7 +102,7 @@ def connect(bus, config: DxlArmConfig) -> list[ServoInfo]:
     infos: list[ServoInfo] = []
     for j, joint in enumerate(config.joints):
         model, reply = bus.ping(joint.id)
-        who = _who(j, joint.id)
+        who = servo_label(j, joint.id)
         if not reply.ok:
             problems.append(f"{who} does not answer ({reply.problem})")
             continue
@@ -242,13 +238,13 @@ class DynamixelXRM:
             reply = self.bus.write(ident, address, data)
             if not reply.ok or reply.error & (ERR_RANGE | ERR_INSTRUCTION):
                 why = reply.problem or ", ".join(error_names(reply.error))
-                raise DeviceError(f"{_who(j, ident)}: WRITE at {address} failed ({why})")
+                raise DeviceError(f"{servo_label(j, ident)}: WRITE at {address} failed ({why})")
         else:
             self.bus.write_no_reply(ident, address, data)
         back = self.bus.read(ident, address, len(data))
         if not back.ok or back.data != data:
             raise DeviceError(
-                f"{_who(j, ident)}: wrote {data.hex(' ')} at address {address}, read back "
+                f"{servo_label(j, ident)}: wrote {data.hex(' ')} at address {address}, read back "
                 f"{back.data.hex(' ') or back.problem}; {NEXT_STEPS}"
             )
 
@@ -267,7 +263,7 @@ class DynamixelXRM:
                 self._safe = (*self._safe[:j], (max(s_lo, lo), min(s_hi, hi)), *self._safe[j + 1 :])
                 self.events.emit(
                     "warning",
-                    f"{_who(j, info.ident)}: safe range [{s_lo}, {s_hi}] reaches past its "
+                    f"{servo_label(j, info.ident)}: safe range [{s_lo}, {s_hi}] reaches past its "
                     f"angle limits [{lo}, {hi}]; goals are clamped to {list(self._safe[j])}",
                     device="arm",
                 )
@@ -291,7 +287,7 @@ class DynamixelXRM:
         """Goal = where each servo is now (read afresh: the arm may have been moved by hand
         since connecting), then Torque Enable, checked per servo."""
         self._read_all(extended=False, during="torque on")
-        silent = [_who(j, i) for j, i in enumerate(self.ids) if self._misses[j]]
+        silent = [servo_label(j, i) for j, i in enumerate(self.ids) if self._misses[j]]
         if silent:
             self._stop("device_lost", f"{', '.join(silent)} did not answer before torque on")
         for j in range(len(JOINTS)):
@@ -301,7 +297,7 @@ class DynamixelXRM:
         for j, ident in enumerate(self.ids):
             reply = self.bus.read(ident, TORQUE_ENABLE, 1)
             if not reply.ok or reply.data != b"\x01":
-                self._stop("device_lost", f"{_who(j, ident)} did not turn its torque on")
+                self._stop("device_lost", f"{servo_label(j, ident)} did not turn its torque on")
         self.torque_on = True
         self.events.emit("device_status", "arm: torque on", device="arm", state="torque on")
 
@@ -440,7 +436,7 @@ class DynamixelXRM:
             if self._misses[j]:
                 self.events.emit(
                     "device_back",
-                    f"{_who(j, ident)} answers again after {self._misses[j]} silent tick(s)",
+                    f"{servo_label(j, ident)} answers again after {self._misses[j]} silent tick(s)",
                     device="arm",
                     joint=JOINTS[j],
                 )
@@ -456,7 +452,7 @@ class DynamixelXRM:
         if self._misses[j] == 1:
             self.events.emit(
                 "warning",
-                f"{_who(j, ident)} did not answer ({problem}): the arm holds until it does",
+                f"{servo_label(j, ident)} did not answer ({problem}): the arm holds until it does",
                 device="arm",
                 joint=JOINTS[j],
             )
@@ -465,7 +461,8 @@ class DynamixelXRM:
         if self._misses[j] >= self.config.lost_after_ticks:
             self._stop(
                 "device_lost",
-                f"{_who(j, ident)} stopped answering ({self._misses[j]} reads in a row, {problem})",
+                f"{servo_label(j, ident)} stopped answering ({self._misses[j]} reads in a row, "
+                f"{problem})",
                 joint=JOINTS[j],
             )
 
@@ -474,7 +471,7 @@ class DynamixelXRM:
         conditions = error & CONDITION_ERRORS
         new, gone = conditions & ~self._errors[j], self._errors[j] & ~conditions
         self._errors[j] = conditions
-        who = _who(j, ident)
+        who = servo_label(j, ident)
         if new:
             names = error_names(new)
             stopping = [n for n in names if n in self.config.stop_on]
@@ -533,7 +530,7 @@ class DynamixelXRM:
             if reply is not None and reply.ok and reply.data == b"\x01":
                 with contextlib.suppress(Exception):
                     self.bus.write_no_reply(ident, TORQUE_ENABLE, b"\x00")
-                still.append(_who(j, ident))
+                still.append(servo_label(j, ident))
         self.torque_on = False
         if not sent:
             self.events.emit(

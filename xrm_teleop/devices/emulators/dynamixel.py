@@ -524,7 +524,6 @@ class AxBusEmulator:
                       "skipped_steps": 0, "steps": 0}  # fmt: skip
         self._outbox: list[tuple[float, int, bytes]] = []  # (due, order, bytes) heap
         self._order = itertools.count()
-        self._replies = 0
         self._t0: float | None = None
         self._now = 0.0
         self._next_step = math.inf
@@ -675,16 +674,15 @@ class AxBusEmulator:
         if silent_from is not None and self.bus_time_s >= silent_from:
             return
         data = bytearray(packet(servo.ident, (error | servo.conditions) & 0x7F, params))
-        self._replies += 1
+        self.stats["replies"] += 1  # counted first: corrupt_every counts this reply too
         if faults.corrupt_next > 0 or (
-            faults.corrupt_every and self._replies % faults.corrupt_every == 0
+            faults.corrupt_every and self.stats["replies"] % faults.corrupt_every == 0
         ):
             faults.corrupt_next = max(0, faults.corrupt_next - 1)
             data[-2] ^= 0x55  # the byte before the checksum: the host's checksum fails
             self.stats["corrupted"] += 1
         delay = servo.table[RETURN_DELAY] * 2e-6 + faults.slow_s.get(servo.ident, 0.0)
         heapq.heappush(self._outbox, (now_s + delay, next(self._order), bytes(data)))
-        self.stats["replies"] += 1
 
     def _due(self, now_s: float) -> bytes:
         out = bytearray()

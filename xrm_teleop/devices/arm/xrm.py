@@ -274,7 +274,10 @@ class DynamixelXRM:
             self._write_checked(j, GOAL_POSITION, le16(self.goal_raw[j]) + le16(cfg.max_speed))
 
     def _hold_here(self, j: int) -> None:
-        raw = self._clamp(j, self.position[j])
+        self._set_goal(j, self._clamp(j, self.position[j]))
+
+    def _set_goal(self, j: int, raw: int) -> None:
+        """Joint ``j``'s goal is ``raw`` (already clamped), standing still there."""
         self.goal_raw[j] = raw
         self._goal_rad[j] = position_to_rad(raw)
         self._goal_v[j] = 0.0
@@ -313,9 +316,7 @@ class DynamixelXRM:
             self._torque_on()
         target = [self._clamp(j, p) for j, p in enumerate(self.start_pose)]
         for j, raw in enumerate(target):
-            self.goal_raw[j] = raw
-            self._goal_rad[j] = position_to_rad(raw)
-            self._goal_v[j] = 0.0
+            self._set_goal(j, raw)
         self._send([self.config.reset_speed] * len(JOINTS))
         deadline = time.monotonic() + self.config.reset_timeout_s
         while True:

@@ -282,6 +282,14 @@ def test_stop_ends_reopening_and_close_flushes_and_closes():
     assert not live.connected
 
 
+def test_closed_is_whether_stop_ran():
+    link, _, _ = make(FakePort())
+    assert not link.closed
+    link.stop()
+    assert link.closed
+    assert link.connected  # the port stays open for a last write until close()
+
+
 def test_the_background_reader_runs_until_stopped():
     port = FakePort([b"1", b"2"])
     handler = Handler()

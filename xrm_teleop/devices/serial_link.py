@@ -214,7 +214,11 @@ class ReconnectingLink:
         self._next_retry_s = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.closed = False  # no more reopening (the port may still be open for a last write)
+
+    @property
+    def closed(self) -> bool:
+        """No more reopening (the port may still be open for a last write): ``stop`` ran."""
+        return self._stop.is_set()
 
     @property
     def connected(self) -> bool:
@@ -285,7 +289,6 @@ class ReconnectingLink:
 
     def stop(self) -> None:
         """No more reopening; the reader thread ends (joined unless this is it)."""
-        self.closed = True
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)

@@ -266,8 +266,9 @@ class Di149Input(InputDefaults):
             self._tracker.mark_lost(detail, port=self.port)
             self._set_status("stale", detail)
             return lost_sample(now_s, detail)
+        was_lost = self._tracker.lost  # set with the "lost" and "stale" states, and only then
         self._tracker.mark_back(port=self.port)
-        if self.status in ("lost", "stale"):
+        if was_lost:
             self._set_status("back", f"DI-149 on {self.port}: back, scans arriving")
         x, y = self.calibration.apply(latest.x_v, latest.y_v)
         if self.config.invert_x:

@@ -189,6 +189,20 @@ def test_calibrate_arguments_are_refused_before_any_device_opens(tmp_path, capsy
     assert not (tmp_path / "cal").exists()
 
 
+@pytest.mark.parametrize(
+    ("option", "value", "message"),
+    [
+        ("--period", "nan", "--period: nan: must be a positive, finite number of seconds"),
+        ("--supply", "inf", "--supply: inf: must be a positive, finite number of volts"),
+        ("--supply", "0", "--supply: 0: must be a positive"),
+    ],
+)
+def test_di149_emulator_refuses_non_finite_settings(capsys, option, value, message):
+    with pytest.raises(SystemExit) as exc:
+        main(["di149-emulator", option, value])
+    assert message in _one_line_error(capsys, exc.value.code)
+
+
 def test_study_out_is_never_reused_nor_a_file(tmp_path):
     used = tmp_path / "used"
     used.mkdir()

@@ -23,16 +23,24 @@ def whole(minimum: int) -> Callable[[str], int]:
     return parse
 
 
-def seconds(text: str) -> float:
-    """A finite positive number of seconds (whether it spans a control tick is checked
-    against the protocol's period where the protocol is known)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text}: must be a positive, finite number of seconds")
-    return value
+def positive(unit: str) -> Callable[[str], float]:
+    """A finite number > 0 of ``unit`` (seconds, volts)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number of {unit}") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(
+                f"{text}: must be a positive, finite number of {unit}"
+            )
+        return value
+
+    parse.__name__ = unit
+    return parse
 
 
-seconds.__name__ = "seconds"
+# Whether a number of seconds spans a control tick is checked against the protocol's period
+# where the protocol is known.
+seconds = positive("seconds")

@@ -14,6 +14,7 @@ import select
 import sys
 import time
 
+from xrm_teleop.cli.args import positive, seconds
 from xrm_teleop.cli.serving import add_serving_arguments, start_serving
 from xrm_teleop.devices.emulators.di149 import (
     KEY_HELP,
@@ -36,14 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="circle",
         help="stick movement: circle, rest, or keys (this terminal moves it: l r u d c s b q)",
     )
-    parser.add_argument("--period", type=float, default=4.0, help="circle period, s")
-    parser.add_argument("--supply", type=float, default=3.3, help="joystick supply, V")
+    parser.add_argument("--period", type=seconds, default=4.0, help="circle period, s")
+    parser.add_argument("--supply", type=positive("volts"), default=3.3, help="joystick supply, V")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run an emulated DI-149 until Ctrl-C (or q with --pattern keys)."""
-    if args.period <= 0 or args.supply <= 0:
-        raise ConfigError("--period/--supply: must be > 0")
     stick: KeyStick | None = None
     if args.pattern == "keys":
         if not _stdin_is_a_terminal():

@@ -189,6 +189,25 @@ def test_calibrate_arguments_are_refused_before_any_device_opens(tmp_path, capsy
     assert not (tmp_path / "cal").exists()
 
 
+NUMBER_ATTACKS = [
+    (["sweep", "--seconds", "nan"], "--seconds: nan: must be a positive, finite"),
+    (["sweep", "--sweep-period", "0"], "--sweep-period: 0: must be a positive, finite"),
+    (["sweep", "--stick", "nan"], "--stick: nan: must be from 0 to 1"),
+    (["sweep", "--stick", "1.5"], "--stick: 1.5: must be from 0 to 1"),
+    (["sweep", "--seed", "-1"], "--seed: -1 is too small"),
+    (["devices", "--timeout", "nan"], "--timeout: nan: must be a positive, finite"),
+    (["replay", "t.parquet", "--window", "inf"], "--window: inf: must be a positive, finite"),
+]
+
+
+@pytest.mark.parametrize(("argv", "message"), NUMBER_ATTACKS, ids=lambda v: " ".join(v)[:40])
+def test_numbers_on_the_command_line_are_refused_with_a_message(capsys, argv, message):
+    """Each of these was a ValueError/ZeroDivisionError traceback once the command ran."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert message in _one_line_error(capsys, exc.value.code)
+
+
 @pytest.mark.parametrize(
     ("option", "value", "message"),
     [

@@ -44,3 +44,14 @@ def positive(unit: str) -> Callable[[str], float]:
 # Whether a number of seconds spans a control tick is checked against the protocol's period
 # where the protocol is known.
 seconds = positive("seconds")
+
+
+def fraction(text: str) -> float:
+    """A number from 0 to 1 (a stick deflection)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value <= 1.0:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"{text}: must be from 0 to 1")
+    return value

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from xrm_teleop.cli.args import seconds
 from xrm_teleop.devices.discovery import list_gamepads, list_serial_ports
 
 NO_SERIAL_HELP = """\
@@ -27,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-probe", action="store_true", help="list only; do not open ports or rumble pads"
     )
     parser.add_argument(
-        "--timeout", type=float, default=0.5, help="per-port probe reply timeout, s (default 0.5)"
+        "--timeout", type=seconds, default=0.5, help="per-port probe reply timeout, s (default 0.5)"
     )
 
 

@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from xrm_teleop.cli.args import seconds
 from xrm_teleop.errors import ConfigError, DataError
 from xrm_teleop.experiment.recording import repair_trials
 from xrm_teleop.experiment.replay import ReplayResult, fresh_path, plot, replay_trial
@@ -46,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="feedback threshold on each row's prediction scale (default: logged, else 900"
         " on the sum scale, 900*(1-gamma) on the load scale)",
     )
-    parser.add_argument("--window", type=float, default=1.0, help="false-alarm window, s")
+    parser.add_argument("--window", type=seconds, default=1.0, help="false-alarm window, s")
     parser.add_argument("--plot", type=Path, help="PNG path (default: TRIAL.replay.png)")
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG")
 

@@ -197,6 +197,10 @@ NUMBER_ATTACKS = [
     (["sweep", "--seed", "-1"], "--seed: -1 is too small"),
     (["devices", "--timeout", "nan"], "--timeout: nan: must be a positive, finite"),
     (["replay", "t.parquet", "--window", "inf"], "--window: inf: must be a positive, finite"),
+    (["view", "x.rrd", "--web-port", "99999"], "--web-port: 99999 is not a TCP port"),
+    (["view", "x.rrd", "--grpc-port", "-1"], "--grpc-port: -1 is too small"),
+    (["bus-emulator", "--seed", "-5"], "--seed: -5 is too small"),
+    (["calibrate", "--min-deadzone", "nan"], "--min-deadzone: nan: must be from 0 to 1"),
 ]
 
 

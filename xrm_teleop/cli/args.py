@@ -55,3 +55,14 @@ def fraction(text: str) -> float:
     if not 0.0 <= value <= 1.0:  # also refuses nan
         raise argparse.ArgumentTypeError(f"{text}: must be from 0 to 1")
     return value
+
+
+def tcp_port(text: str) -> int | None:
+    """A TCP port number, 1-65535; 0 is None: the default port, or a free one if it is taken."""
+    value = whole(0)(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"{value} is not a TCP port: must be 1-65535")
+    return value or None
+
+
+tcp_port.__name__ = "port"

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TextIO
 
-from xrm_teleop.cli.args import seconds
+from xrm_teleop.cli.args import fraction, seconds
 from xrm_teleop.cli.arm_option import add_arm_arguments, run_arm_calibration
 from xrm_teleop.devices.inputs.di149_calibration import (
     HOLD_S,
@@ -71,7 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=SWEEP_S,
         help=f"how long the sweep round the edge lasts, s (default {SWEEP_S:g})",
     )
-    parser.add_argument("--min-deadzone", type=float, default=0.08, help="smallest deadzone saved")
+    parser.add_argument(
+        "--min-deadzone", type=fraction, default=0.08, help="smallest deadzone saved (0-1)"
+    )
     add_arm_arguments(parser)  # --arm dxl:PORT [--check]: the real arm instead of the stick
     parser.add_argument(
         "--range-seconds", type=seconds, default=30.0, help="--arm dxl: time to move the joints, s"

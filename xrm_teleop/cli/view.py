@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from xrm_teleop.cli.args import tcp_port
 from xrm_teleop.errors import DataError, DeviceError
 from xrm_teleop.experiment.viewer import (
     DEFAULT_BIND,
@@ -51,12 +52,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--web-port",
-        type=int,
+        type=tcp_port,
         help=f"web viewer HTTP port (default {DEFAULT_WEB_PORT}, or a free one if it is taken)",
     )
     parser.add_argument(
         "--grpc-port",
-        type=int,
+        type=tcp_port,
         help=f"viewer gRPC server port (default {DEFAULT_GRPC_PORT}, or a free one if taken)",
     )
 

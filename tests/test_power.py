@@ -162,6 +162,16 @@ def test_power_command_names_a_bad_option(capsys):
     assert "ns" in capsys.readouterr().err
 
 
+def test_power_task_seconds_under_a_tick_leaves_no_output_folder(tmp_path, capsys):
+    from xrm_teleop.cli import main
+
+    out = tmp_path / "X"
+    args = ["power", "--n", "2", "--replicates", "1", "--task-seconds", "0.01", "--out", str(out)]
+    assert main(args) == 1
+    assert "--task-seconds 0.01: must be at least one control tick" in capsys.readouterr().err
+    assert not out.exists()  # refused before the folder (or any drawn profile) was made
+
+
 def test_power_runs_on_a_dask_cluster(tmp_path):
     distributed = pytest.importorskip("distributed")
     config = PowerConfig(ns=(2,), replicates=1, task_seconds=5.0)

@@ -1,9 +1,11 @@
 """The protocol file: paper defaults, validation naming the field, counterbalancing."""
 
+import re
+
 import pytest
 
 from xrm_teleop.errors import ConfigError
-from xrm_teleop.experiment.protocol import Protocol, load_protocol
+from xrm_teleop.experiment.protocol import Protocol, load_protocol, with_task_seconds
 
 
 def test_default_is_the_papers_protocol():
@@ -18,6 +20,21 @@ def test_default_is_the_papers_protocol():
     assert p.learner.n_bins == 32
     assert p.arm.period_s == 0.05
     assert "blindfold" in p.tasks[1].text.lower()
+
+
+def test_task_seconds_replaces_every_duration_or_names_the_option():
+    p = load_protocol(None)
+    assert with_task_seconds(p, None) is p
+    short = with_task_seconds(p, 2.0)
+    assert [t.duration_s for t in short.tasks] == [2.0] * 4
+    assert [t.duration_s for t in p.tasks] == [300.0] * 4  # the original is left as it was
+    for bad, said in (
+        (0.01, "--task-seconds 0.01: must be at least one control tick (0.05 s)"),
+        (float("nan"), "--task-seconds nan: must be at least one control tick"),
+        (20000.0, "--task-seconds 20000: must be at most 14400 s (4 h)"),
+    ):
+        with pytest.raises(ConfigError, match=re.escape(said)):
+            with_task_seconds(p, bad)
 
 
 def test_protocol_file_overrides_and_errors_name_the_field(tmp_path):

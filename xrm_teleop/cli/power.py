@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from xrm_teleop.experiment.power import PowerConfig, power_rows, run_power, write_outputs
-    from xrm_teleop.experiment.protocol import load_protocol
+    from xrm_teleop.experiment.protocol import load_protocol, with_task_seconds
     from xrm_teleop.experiment.study import fresh_out_dir
 
     config = PowerConfig(
@@ -64,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
         config.validate()
     except ConfigError as exc:
         raise ConfigError(f"--{str(exc).replace('_', '-')}") from None
-    protocol = load_protocol(args.protocol)
+    # a --task-seconds under one tick passes config.validate (> 0): refused before --out exists
+    protocol = with_task_seconds(load_protocol(args.protocol), config.task_seconds)
     out = fresh_out_dir(args.out, "power")
     console = Console()
     console.print(

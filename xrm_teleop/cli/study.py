@@ -7,12 +7,11 @@ import time
 from pathlib import Path
 
 from xrm_teleop.cli.args import seconds, whole
-from xrm_teleop.experiment.protocol import load_protocol
+from xrm_teleop.experiment.protocol import load_protocol, with_task_seconds
 from xrm_teleop.experiment.study import (
     GRID_AXES,
     apply_point,
     check_dask_address,
-    check_task_seconds,
     find_profiles,
     fresh_out_dir,
     grid_points,
@@ -82,7 +81,7 @@ def _run(args: argparse.Namespace, live) -> int:
     names = args.subjects.split(",") if args.subjects else None
     profiles = find_profiles(names)
     # every argument checked before the output folder exists
-    check_task_seconds(protocol, args.task_seconds)
+    protocol = with_task_seconds(protocol, args.task_seconds)
     grid = parse_grid(args.grid) if args.grid else None
     for point in grid_points(grid) if grid else ():
         apply_point(protocol, point)  # a bad grid value is named now, not in a worker

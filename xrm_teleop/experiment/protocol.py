@@ -8,8 +8,10 @@ prediction > 900, learner frozen). A protocol file overrides any field; see
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -215,6 +217,26 @@ class Protocol:
         if task.learning is not None:
             return task.learning
         return task.kind == "training" or self.learner.continual
+
+
+def with_task_seconds(protocol: Protocol, seconds: float | None) -> Protocol:
+    """``protocol`` with every task lasting ``seconds`` (``--task-seconds``; None: as it is).
+
+    Refused with a ConfigError naming ``--task-seconds`` unless it is finite, at least one
+    control tick and at most 4 h: the commands call this before they create any folder, so a
+    bad value never leaves an empty output folder behind (nor fails in each worker).
+    """
+    if seconds is None:
+        return protocol
+    period = protocol.arm.period_s
+    if not (isinstance(seconds, int | float) and math.isfinite(seconds)) or seconds < period:
+        raise ConfigError(
+            f"--task-seconds {seconds:g}: must be at least one control tick ({period:g} s)"
+        )
+    if seconds > 4 * 3600:
+        raise ConfigError(f"--task-seconds {seconds:g}: must be at most 14400 s (4 h)")
+    tasks = [dataclasses.replace(t, duration_s=seconds) for t in protocol.tasks]
+    return dataclasses.replace(protocol, tasks=tasks)
 
 
 def load_protocol(path: str | Path | None) -> Protocol:

@@ -9,8 +9,6 @@ readable, the trial marked incomplete, and prints the command that resumes the s
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import shlex
 import shutil
 import sys
@@ -37,7 +35,7 @@ from xrm_teleop.experiment.folders import (
     write_human_profile,
     write_session_toml,
 )
-from xrm_teleop.experiment.protocol import Protocol, TaskSpec, load_protocol
+from xrm_teleop.experiment.protocol import Protocol, TaskSpec, load_protocol, with_task_seconds
 from xrm_teleop.experiment.questionnaire import append_answers, not_asked
 from xrm_teleop.experiment.rerun_log import LiveTarget
 from xrm_teleop.experiment.rig_builder import (
@@ -187,18 +185,9 @@ class Session:
         self.subject = check_subject_id(options.subject)
         if isinstance(options.seed, bool) or not isinstance(options.seed, int) or options.seed < 0:
             raise ConfigError(f"--seed {options.seed!r}: must be a whole number >= 0")
-        self.protocol = protocol or load_protocol(options.protocol_path)
-        if options.task_seconds is not None:
-            period = self.protocol.arm.period_s
-            if not (math.isfinite(options.task_seconds) and options.task_seconds >= period):
-                raise ConfigError(
-                    f"--task-seconds {options.task_seconds:g}: must be at least one control "
-                    f"tick ({period:g} s)"
-                )
-            tasks = [
-                dataclasses.replace(t, duration_s=options.task_seconds) for t in self.protocol.tasks
-            ]
-            self.protocol = dataclasses.replace(self.protocol, tasks=tasks)
+        self.protocol = with_task_seconds(
+            protocol or load_protocol(options.protocol_path), options.task_seconds
+        )
         self.protocol.validate()
         self.simulated = is_simulated(options.input_spec)
         self.console = console

@@ -24,7 +24,7 @@ from xrm_teleop.assets import SUBJECTS_DIR as REPO_SUBJECTS
 from xrm_teleop.config import from_mapping, to_mapping
 from xrm_teleop.errors import ConfigError, DataError
 from xrm_teleop.experiment.lifetime import die_with_parent, exit_if_orphaned
-from xrm_teleop.experiment.protocol import Protocol
+from xrm_teleop.experiment.protocol import Protocol, with_task_seconds
 from xrm_teleop.paper import BLIND_TASKS
 
 DEFAULT_PROFILES = tuple(f"sim-{i:02d}" for i in range(1, 6))
@@ -260,22 +260,6 @@ def fresh_out_dir(out: Path | None, stem: str = "study") -> Path:
     return out
 
 
-def check_task_seconds(protocol: Protocol, task_seconds: float | None) -> None:
-    """Refuse a ``task_seconds`` override that is not a finite span of at least one tick,
-    in the parent, before any folder exists (the workers would each fail on it)."""
-    if task_seconds is None:
-        return
-    period = protocol.arm.period_s
-    if not (isinstance(task_seconds, int | float) and math.isfinite(task_seconds)) or (
-        task_seconds < period
-    ):
-        raise ConfigError(
-            f"--task-seconds {task_seconds:g}: must be at least one control tick ({period:g} s)"
-        )
-    if task_seconds > 4 * 3600:
-        raise ConfigError(f"--task-seconds {task_seconds:g}: must be at most 14400 s (4 h)")
-
-
 def study_jobs(
     protocol: Protocol,
     profiles: list[tuple[str, Path]],
@@ -285,8 +269,8 @@ def study_jobs(
     rerun: bool,
     label: str = "",
 ) -> list[Job]:
-    check_task_seconds(protocol, task_seconds)
-    data = to_mapping(protocol)
+    # checked here, in the parent: the workers would each fail on a bad --task-seconds
+    data = to_mapping(with_task_seconds(protocol, task_seconds))
     return [
         Job(
             subject=name,

@@ -168,6 +168,13 @@ def test_study_arguments_are_checked_before_the_output_folder_exists(tmp_path, c
     assert not out.exists()
 
 
+def test_demo_task_seconds_is_checked_before_the_output_folder_exists(tmp_path, capsys):
+    out = tmp_path / "out"
+    code = main(["demo", "--task-seconds", "0.001", "--out", str(out), "--no-rerun"])
+    assert "at least one control tick" in _one_line_error(capsys, code)
+    assert not out.exists()
+
+
 def test_study_out_is_never_reused_nor_a_file(tmp_path):
     used = tmp_path / "used"
     used.mkdir()

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from xrm_teleop.cli.args import seconds, whole
-from xrm_teleop.experiment.protocol import load_protocol
+from xrm_teleop.experiment.protocol import load_protocol, with_task_seconds
 from xrm_teleop.experiment.replay import predictive_lead
 from xrm_teleop.experiment.study import find_profiles, fresh_out_dir, run_study
 from xrm_teleop.paper import PAPER_THRESHOLDS
@@ -43,10 +43,11 @@ def run(args: argparse.Namespace) -> int:
     from xrm_teleop.analysis import analyze_path, key_table
 
     console = Console()
-    protocol = load_protocol(None)
+    # --task-seconds under one tick is refused before the output folder exists
+    protocol = with_task_seconds(load_protocol(None), args.task_seconds)
     profiles = find_profiles(None)
     out = fresh_out_dir(args.out, "demo")
-    minutes = (args.task_seconds or protocol.tasks[0].duration_s) / 60
+    minutes = protocol.tasks[0].duration_s / 60
     console.print(
         f"[bold]In-silico study[/]: {len(profiles)} simulated subjects x "
         f"{len(protocol.tasks)} tasks of "

@@ -13,6 +13,7 @@ from xrm_teleop.experiment.study import (
     run_jobs,
     run_study,
     study_jobs,
+    write_csv,
 )
 
 
@@ -141,3 +142,16 @@ def test_more_subjects_than_bundled_profiles_are_drawn_and_recorded(tmp_path):
         "sim-01",
         "sim-02",
     ]
+
+
+def test_write_csv_writes_the_rows_and_refuses_none(tmp_path):
+    from xrm_teleop.errors import DataError
+
+    path = write_csv(tmp_path / "grid.csv", [{"gamma": 0.9, "p": 0.01}, {"gamma": 0.92, "p": 0.2}])
+    assert list(csv.DictReader(path.read_text().splitlines())) == [
+        {"gamma": "0.9", "p": "0.01"},
+        {"gamma": "0.92", "p": "0.2"},
+    ]
+    with pytest.raises(DataError, match="empty.csv: no studies finished, nothing to write"):
+        write_csv(tmp_path / "empty.csv", [])
+    assert not (tmp_path / "empty.csv").exists()

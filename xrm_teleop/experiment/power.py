@@ -29,7 +29,6 @@ import numpy as np
 
 from xrm_teleop.analysis.stats import COMPARISONS
 from xrm_teleop.config import check
-from xrm_teleop.errors import DataError
 from xrm_teleop.experiment.protocol import Protocol
 from xrm_teleop.experiment.study import (
     Job,
@@ -38,6 +37,7 @@ from xrm_teleop.experiment.study import (
     run_job,
     study_jobs,
     with_generated_profiles,
+    write_csv,
 )
 
 if TYPE_CHECKING:
@@ -436,18 +436,6 @@ def plot_power(
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    return path
-
-
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> Path:
-    import csv
-
-    if not rows:
-        raise DataError(f"{path.name}: no studies finished, nothing to write")
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
     return path
 
 

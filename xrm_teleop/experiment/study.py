@@ -448,10 +448,14 @@ def grid_outcome(result) -> dict[str, Any]:
     return out
 
 
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> Path:
+    """``rows`` as a CSV table, the first row's keys as its header (DataError if none)."""
     import csv
 
+    if not rows:
+        raise DataError(f"{path.name}: no studies finished, nothing to write")
     with open(path, "w", newline="", encoding="utf-8") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
+    return path

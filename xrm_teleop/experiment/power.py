@@ -2,7 +2,7 @@
 
 For each n, ``replicates`` independent in-silico studies are run, each with its own seeds and
 its own n subjects drawn within the bundled profiles' parameter ranges
-(``study.with_generated_profiles``). Each study is the ordinary study (``study_jobs`` ->
+(``study.generated_profiles``). Each study is the ordinary study (``study_jobs`` ->
 ``run_job`` -> ``analysis.compute_analysis``) and its paired tests are the analysis's
 (``analysis.stats``: t-test, Wilcoxon, Cohen's d_z, rank-biserial r). This module only counts:
 the fraction of studies with p < alpha per comparison and test (the power, with a Wilson
@@ -33,10 +33,10 @@ from xrm_teleop.experiment.protocol import Protocol
 from xrm_teleop.experiment.study import (
     Job,
     find_profiles,
+    generated_profiles,
     make_executor,
     run_job,
     study_jobs,
-    with_generated_profiles,
     write_csv,
 )
 
@@ -132,20 +132,21 @@ def plan_studies(
     ``base`` (default: the bundled sim-01..05) only spans the parameter ranges; every subject
     of a replicate is drawn, none is a bundled profile.
     """
+    from xrm_teleop.subject import load_profile
+
     config.validate()
     base = base if base is not None else find_profiles(None)
+    loaded = [load_profile(path) for _, path in base]  # once, not once per replicate
     out = Path(out).resolve()  # workers (a Dask cluster's too) may run in another folder
     specs = []
     for n in config.ns:
         for r in range(config.replicates):
             subject_seed, session_seed = study_seeds(config.seed, n, r)
             folder = out / f"n{n:02d}" / f"rep{r:03d}"
-            # with_generated_profiles keeps the first len(base) and draws the rest within
-            # their span: asking for len(base) + n and dropping the base leaves n drawn ones.
-            drawn = with_generated_profiles(base, len(base) + n, subject_seed, folder / "profiles")
+            drawn = generated_profiles(loaded, n, subject_seed, folder / "profiles")
             jobs = study_jobs(
                 protocol,
-                drawn[len(base) :],
+                drawn,
                 folder,
                 session_seed,
                 config.task_seconds,

@@ -18,7 +18,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from xrm_teleop.assets import SUBJECTS_DIR as REPO_SUBJECTS
 from xrm_teleop.config import from_mapping, to_mapping
@@ -26,6 +26,9 @@ from xrm_teleop.errors import ConfigError, DataError
 from xrm_teleop.experiment.lifetime import die_with_parent, exit_if_orphaned
 from xrm_teleop.experiment.protocol import Protocol, with_task_seconds
 from xrm_teleop.paper import BLIND_TASKS
+
+if TYPE_CHECKING:
+    from xrm_teleop.subject import SubjectProfile
 
 DEFAULT_PROFILES = tuple(f"sim-{i:02d}" for i in range(1, 6))
 
@@ -109,12 +112,20 @@ def with_generated_profiles(
     (``subject.sample_profiles``), written to ``folder`` so the study records who they were."""
     if n <= len(profiles):
         return profiles[:n]
-    from xrm_teleop.subject import load_profile, sample_profiles, write_profile
+    from xrm_teleop.subject import load_profile
 
     base = [load_profile(path) for _, path in profiles]
-    extra = sample_profiles(n - len(profiles), seed, base)
-    written = [(p.id, write_profile(p, folder / p.id)) for p in extra]
-    return profiles + written
+    return profiles + generated_profiles(base, n - len(profiles), seed, folder)
+
+
+def generated_profiles(
+    base: list[SubjectProfile], n: int, seed: int, folder: Path
+) -> list[tuple[str, Path]]:
+    """``n`` new subjects drawn within the span of the loaded ``base`` profiles, each written
+    to ``folder/<id>/profile.toml`` (subject ``k`` depends only on ``seed`` and ``k``)."""
+    from xrm_teleop.subject import sample_profiles, write_profile
+
+    return [(p.id, write_profile(p, folder / p.id)) for p in sample_profiles(n, seed, base)]
 
 
 # A Dask scheduler answers a connection at once with a handshake of a few hundred bytes.

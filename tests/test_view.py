@@ -115,6 +115,26 @@ class FakeViewer:
         self.stopped = True
 
 
+def test_forwarder_and_live_viewer_command_lines(tmp_path, monkeypatch):
+    import io
+
+    files = [tmp_path / "a.rrd", tmp_path / "b.rrd"]
+    assert viewer.forward_command(files, "127.0.0.1", 9876, "rerun") == [
+        *("rerun", "--bind", "127.0.0.1", "--port", "9876"),
+        *(str(f) for f in files),
+    ]
+    monkeypatch.setattr(viewer, "rerun_binary", lambda: "/opt/rerun")
+    monkeypatch.setattr(viewer, "has_display", lambda: True)
+    monkeypatch.setattr(viewer, "ViewerProcess", FakeViewer)
+    FakeViewer.started = []
+    live, where = viewer.start_viewer("native", out=io.StringIO())
+    assert where == "the rerun viewer window"
+    assert live.cmd == [
+        *("/opt/rerun", "--bind", "127.0.0.1", "--port", str(live.ports[0])),
+        "--expect-data-soon",
+    ]
+
+
 @pytest.fixture
 def fake_viewer(monkeypatch):
     FakeViewer.started = []

@@ -136,7 +136,7 @@ def viewer_command(
 
 def forward_command(files: list[Path], bind: str, grpc_port: int, binary: str) -> list[str]:
     """``rerun FILES`` aimed at a viewer already on ``grpc_port``: it streams them and exits."""
-    return [binary, "--bind", bind, "--port", str(grpc_port), *(str(f) for f in files)]
+    return viewer_command(files, bind=bind, grpc_port=grpc_port, binary=binary)
 
 
 def web_url(bind: str, web_port: int, grpc_port: int) -> str:
@@ -462,7 +462,7 @@ def start_viewer(
     if mode == "native" or (mode == "auto" and has_display()):
         grpc, _ = pick_ports(bind, grpc_port, None, False, out)
         # --expect-data-soon: the viewer fades in instead of flashing its welcome screen
-        cmd = [binary, "--bind", bind, "--port", str(grpc), "--expect-data-soon"]
+        cmd = viewer_command([], bind=bind, grpc_port=grpc, binary=binary) + ["--expect-data-soon"]
         viewer = ViewerProcess(cmd, bind, (grpc,))
         try:
             viewer.start()

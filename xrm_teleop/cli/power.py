@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from xrm_teleop.experiment.power import PowerConfig, power_rows, run_power, write_outputs
+    from xrm_teleop.experiment.power import PowerConfig, run_power, write_outputs
     from xrm_teleop.experiment.protocol import load_protocol, with_task_seconds
     from xrm_teleop.experiment.study import fresh_out_dir
 
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     table = Table(title=f"Power (fraction of studies with p < {config.alpha:g})")
     for col in ("n", "comparison", "t-test", "Wilcoxon", "d_z median", "all lower"):
         table.add_column(col, justify="right")
-    for r in power_rows(result.outcomes, config.alpha):
+    for r in result.rows:
         table.add_row(
             str(r["n"]),
             r["comparison"].replace("_", " "),

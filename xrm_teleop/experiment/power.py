@@ -16,6 +16,7 @@ trial tables can be deleted as soon as its numbers are out (``keep_sessions``): 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import functools
 import math
 import os
 import platform
@@ -227,6 +228,11 @@ class PowerResult:
     @property
     def simulated_s(self) -> float:
         return sum(o.simulated_s for o in self.outcomes)
+
+    @functools.cached_property
+    def rows(self) -> list[dict[str, Any]]:
+        """power.csv's rows (``power_rows``), worked out once for the files and the console."""
+        return power_rows(self.outcomes, self.config.alpha)
 
 
 def run_power(
@@ -503,7 +509,7 @@ study, not a measurement of one. Per-study numbers: `replicates.csv`.
 
 def write_outputs(result: PowerResult, out: Path) -> dict[str, Path]:
     """power.csv, replicates.csv, power.png and report.md in ``out``."""
-    rows = power_rows(result.outcomes, result.config.alpha)
+    rows = result.rows
     files = {
         "power.csv": write_csv(out / "power.csv", rows),
         "replicates.csv": write_csv(out / "replicates.csv", replicate_rows(result.outcomes)),

@@ -47,6 +47,8 @@ def test_short_study_through_local_processes(tmp_path):
     results = run_study(Protocol(), profiles, tmp_path, task_seconds=6.0, workers=2, progress=False)
     assert [r.job.subject for r in results] == ["sim-01", "sim-02"]
     assert all(r.complete for r in results)
+    # 4 tasks x 6 s at 20 Hz: 480 ticks, 24 simulated seconds per session
+    assert [(r.ticks, r.simulated_s) for r in results] == [(480, pytest.approx(24.0))] * 2
     _check_study_output(tmp_path, ["sim-01", "sim-02"])
 
 

@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         rerun=not args.no_rerun,
     )
     wall = time.perf_counter() - t0
-    sim_s = sum(r.ticks for r in results) * protocol.arm.period_s
+    sim_s = sum(r.simulated_s for r in results)
     console.print(
         f"{sim_s / 60:.0f} simulated minutes in {wall:.0f} s ({sim_s / wall:.0f}x real time)"
     )

@@ -125,7 +125,7 @@ def _run(args: argparse.Namespace, live) -> int:
         live_url=live.url if live else "",
     )
     wall = time.perf_counter() - t0
-    sim_s = sum(r.ticks for r in results) * protocol.arm.period_s
+    sim_s = sum(r.simulated_s for r in results)
     console.print(
         f"{len(results)} sessions, {sim_s / 60:.0f} simulated minutes in {wall:.1f} s "
         f"({sim_s / wall:.0f} simulated s per wall s); data in {out / 'subjects'}"

@@ -206,8 +206,7 @@ def run_study_spec(spec: StudySpec) -> StudyOutcome:
 
     t0 = time.perf_counter()
     results = [run_job(job) for job in spec.jobs]
-    period_s = float(spec.jobs[0].protocol.get("arm", {}).get("period_s", 0.05))
-    simulated_s = sum(r.ticks for r in results) * period_s
+    simulated_s = sum(r.simulated_s for r in results)
     analysis = compute_analysis(spec.folder)
     outcome = study_outcome(
         spec, analysis, all(r.complete for r in results), simulated_s, time.perf_counter() - t0

@@ -55,6 +55,7 @@ class JobResult:
     complete: bool
     wall_s: float
     ticks: int
+    simulated_s: float  # ticks x the protocol's control period
 
 
 def run_job(job: Job) -> JobResult:
@@ -81,12 +82,14 @@ def run_job(job: Job) -> JobResult:
     )
     result = run_session(options, protocol=protocol)
     exit_if_orphaned()  # SIGTERM from a dying parent ended the session: do not go on
+    ticks = sum(t.ticks for t in result.trials)
     return JobResult(
         job,
         str(result.folder),
         result.complete,
         time.perf_counter() - t0,
-        sum(t.ticks for t in result.trials),
+        ticks,
+        ticks * protocol.arm.period_s,
     )
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import functools
 import math
-import os
 import platform
 import shutil
 import time
@@ -35,6 +34,7 @@ from xrm_teleop.experiment.study import (
     Job,
     find_profiles,
     generated_profiles,
+    local_cpus,
     make_executor,
     run_job,
     study_jobs,
@@ -285,13 +285,9 @@ def run_power(
                 failures.append(f"n={spec.n} replicate {spec.replicate}: {exc!r}")
             bar.advance(sessions, spec.n)
             bar.advance(studies)
-    where = f"dask {dask_address}" if dask_address else f"{workers or _cpus()} local processes"
+    where = f"dask {dask_address}" if dask_address else f"{workers or local_cpus()} local processes"
     outcomes.sort(key=lambda o: (o.n, o.replicate))
     return PowerResult(config, outcomes, failures, time.perf_counter() - t0, where)
-
-
-def _cpus() -> int:
-    return os.cpu_count() or 1
 
 
 # ---- counting -------------------------------------------------------------------------------
@@ -472,6 +468,7 @@ def write_report(result: PowerResult, rows: list[dict[str, Any]], out: Path, fig
     cfg = result.config
     task = f"{cfg.task_seconds:g} s" if cfg.task_seconds else "the protocol's"
     failures = "\n".join(f"- {f}" for f in result.failures) or "- none"
+    cpus = local_cpus()
     text = f"""# Study power (xrm-teleop power)
 
 How often an in-silico study of n subjects finds the paper's effects. For each n,
@@ -484,7 +481,7 @@ summed shoulder load per trial).
 - studies: {len(result.outcomes)} ({cfg.replicates} per n for n = {", ".join(map(str, cfg.ns))}), \
 {sum(o.n for o in result.outcomes)} simulated sessions, task durations: {task}
 - run time: {result.wall_s:.0f} s wall on {result.workers} ({platform.machine()}, \
-{_cpus()} CPUs, Python {platform.python_version()}), {result.simulated_s / 3600:.1f} simulated hours
+{cpus} CPUs, Python {platform.python_version()}), {result.simulated_s / 3600:.1f} simulated hours
 - incomplete studies: {sum(not o.complete for o in result.outcomes)}
 
 Failed studies:

@@ -183,6 +183,11 @@ def check_dask_address(address: str, timeout_s: float = DASK_TIMEOUT_S) -> None:
         )
 
 
+def local_cpus() -> int:
+    """This machine's cores (os.cpu_count may not know): the default number of workers."""
+    return os.cpu_count() or 1
+
+
 @contextlib.contextmanager
 def make_executor(workers: int | None, dask_address: str | None):
     """A concurrent.futures executor: local processes, or a Dask cluster's executor."""
@@ -208,7 +213,7 @@ def make_executor(workers: int | None, dask_address: str | None):
     else:
         if workers is not None and (not isinstance(workers, int) or workers < 1):
             raise ConfigError(f"--workers {workers!r}: must be a whole number >= 1")
-        n = workers or os.cpu_count() or 1
+        n = workers or local_cpus()
         # spawn, not fork: a forked child inherits the parent's rerun/pybullet threads' locks
         # and can deadlock; spawned workers start clean. The initializer ties each worker's
         # life to this process: a SIGKILLed study leaves no worker running queued jobs.

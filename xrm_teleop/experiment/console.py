@@ -85,19 +85,18 @@ class ExperimenterConsole:
         self._pred_full = 0.0
 
     # -- session hooks --
-    def begin_task(self, session, task, index: int, threshold: float | None) -> None:
+    def begin_task(self, session, task, index: int, threshold: float | None, n_ticks: int) -> None:
+        """Show the task; ``n_ticks`` is the trial's length as the session runs it."""
         self.session = session
         self.task = task
         self.index = index
         self.threshold = threshold
         self.period = session.protocol.arm.period_s
-        self.n_ticks = int(round(task.duration_s / self.period))
+        self.n_ticks = n_ticks
         self.uses_keyboard = session.options.input_spec.split(":")[0] == "keyboard"
         session.control.poll = self.poll if self.interactive else None
         for event in session.events.events:  # what the devices said before this task
-            status = device_status(event) if event.data.get("device") else None
-            if status is not None:
-                self.devices[str(event.data["device"])] = status
+            self._note_device(event)
         session.events.subscribe(self._on_event)
         self._pred_full = 0.0
         self._state = {}
@@ -215,11 +214,15 @@ class ExperimenterConsole:
             if self._live is not None:
                 self._live.update(self._render(), refresh=True)
 
-    def _on_event(self, event: Event) -> None:
+    def _note_device(self, event: Event) -> None:
+        """A device event's news about its device, for the status lines."""
         device = event.data.get("device")
         status = device_status(event) if device else None
         if status is not None:
             self.devices[str(device)] = status
+
+    def _on_event(self, event: Event) -> None:
+        self._note_device(event)
         if event.kind in WARNING_KINDS:
             self.warnings.append(f"{event.time_s:7.1f}s {event.message}")
 

@@ -473,8 +473,9 @@ class Session:
         stem = folder / f"{index:02d}-{task.kind}"
         self._prepare_stages(rig, task, thresholds)
         threshold = thresholds.of(task.feedback)
+        n_ticks = int(round(task.duration_s / self.protocol.arm.period_s))
         if self.console is not None:
-            self.console.begin_task(self, task, index, threshold)
+            self.console.begin_task(self, task, index, threshold, n_ticks)
             if not self.options.non_interactive and not self.console.wait_for_start(task):
                 self.console.cancel_task(task)
                 self.events.emit("quit", f"experimenter quit before task {index} {task.kind}")
@@ -482,7 +483,6 @@ class Session:
         meta = self._task_metadata(rig, index, task, thresholds, versions)
         rig.recorder = self._open_recorder(stem, meta, task, threshold)
         event_file.task = task.kind
-        n_ticks = int(round(task.duration_s / self.protocol.arm.period_s))
         self.events.tick, self.events.time_s = 0, 0.0
         self.events.emit(
             "task_start",

@@ -56,6 +56,7 @@ from xrm_teleop.durable import (
     atomic_write,
     describe_error,
     fsync_dir,
+    tmp_path_of,
     write_all,
 )
 from xrm_teleop.errors import DataError
@@ -111,6 +112,16 @@ TRIAL_SCHEMA = pa.schema(
         for name, dtype, unit in COLUMNS
     ]
 )
+
+
+def _schema_metadata(meta: dict[str, Any]) -> dict[bytes, bytes]:
+    """The trial metadata as a table's schema metadata: JSON under ``METADATA_KEY``."""
+    return {METADATA_KEY: json.dumps(meta, default=json_default).encode()}
+
+
+def _schema(meta: dict[str, Any]) -> pa.Schema:
+    """The trial-table schema carrying ``meta`` (journal header, header and final tables)."""
+    return TRIAL_SCHEMA.with_metadata(_schema_metadata(meta))
 
 
 # ---- reading -----------------------------------------------------------------------------------
@@ -217,11 +228,11 @@ def repair_trial(parquet_path: Path) -> bool:
         if header.get("journal") is True:
             table, metadata = _read_table(parquet_path)
             metadata["repaired_from_journal"] = True
-            blob = json.dumps(metadata, default=json_default).encode()
-            fixed = table.replace_schema_metadata({METADATA_KEY: blob})
+            # only the metadata changes: the columns stay as the killed trial wrote them
+            fixed = table.replace_schema_metadata(_schema_metadata(metadata))
             atomic_write(parquet_path, lambda fd: _write_parquet_fd(fixed, fd))
             repaired = True
-    for stale in (journal, parquet_path.with_name(parquet_path.name + ".tmp")):
+    for stale in (journal, tmp_path_of(parquet_path)):
         if stale.exists():
             stale.unlink()
             repaired = True
@@ -483,9 +494,7 @@ class TrialRecorder:
             raise OSError(f"{self.journal_path} is closed")
         if self._journal_size == 0:
             meta = {**self.metadata, "complete": False, "rows": 0, "journal": True}
-            blob = json.dumps(meta, default=json_default).encode()
-            header = TRIAL_SCHEMA.with_metadata({METADATA_KEY: blob})
-            self._append(header.serialize())
+            self._append(_schema(meta).serialize())
         if not self._header_written:
             self._write_table(self._table(complete=False, journal=True))
             self._header_written = True
@@ -550,9 +559,7 @@ class TrialRecorder:
         meta = {**self.metadata, "complete": bool(complete), "rows": n}
         if journal:
             meta["journal"] = True
-        blob = json.dumps(meta, default=json_default).encode()
-        schema = TRIAL_SCHEMA.with_metadata({METADATA_KEY: blob})
-        return pa.Table.from_arrays(self._arrays(0, n), schema=schema)
+        return pa.Table.from_arrays(self._arrays(0, n), schema=_schema(meta))
 
     def _write_table(self, table: pa.Table) -> None:
         atomic_write(self.parquet_path, lambda fd: _write_parquet_fd(table, fd))

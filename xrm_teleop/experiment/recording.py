@@ -392,11 +392,7 @@ class TrialRecorder:
         try:
             self._rerun = RerunTrialLog(
                 self.rrd_path,
-                recording_id=recording_id(self.parquet_path),
-                urdf_dir=self._urdf_dir,
-                task=self.task,
-                thresholds=self.thresholds,
-                metadata=self.metadata,
+                **self._rrd_header(),
                 live=self._live_target,
                 clock=self._clock,
                 warn=self._warn,
@@ -410,6 +406,17 @@ class TrialRecorder:
             raise
         except Exception as exc:  # the disk, or rerun itself: the table goes on without it
             self._rerun_failed(exc)
+
+    def _rrd_header(self) -> dict[str, Any]:
+        """The .rrd's recording id, scene, task, thresholds and metadata: the same whether
+        rerun writes it during the trial or it is rebuilt from memory at close."""
+        return {
+            "recording_id": recording_id(self.parquet_path),
+            "urdf_dir": self._urdf_dir,
+            "task": self.task,
+            "thresholds": self.thresholds,
+            "metadata": self.metadata,
+        }
 
     # ---- per tick: keep it tiny ----
     def log(
@@ -616,16 +623,7 @@ class _RrdRebuild:
     def retry(self) -> None:
         r = self.recorder
         try:
-            write_trial_rrd(
-                r.rrd_path,
-                r._buffer,
-                r._trial_events,
-                recording_id=recording_id(r.parquet_path),
-                urdf_dir=r._urdf_dir,
-                task=r.task,
-                thresholds=r.thresholds,
-                metadata=r.metadata,
-            )
+            write_trial_rrd(r.rrd_path, r._buffer, r._trial_events, **r._rrd_header())
         except OSError:
             raise
         except Exception as exc:  # rerun's writer reports a full disk as RuntimeError

@@ -80,9 +80,7 @@ def simulated_profile_path(
     return local if local.exists() or not bundled.exists() else bundled
 
 
-def open_simulated_subject(
-    profile_path: Path, subject_dir: Path, seed: int, period_s: float
-) -> InputSource:
+def open_simulated_subject(profile_path: Path, seed: int, period_s: float) -> InputSource:
     from xrm_teleop.subject import SimulatedSubject, load_profile
 
     if not profile_path.exists():
@@ -235,7 +233,7 @@ def build_rig(
                 request.input_spec, request.profile, request.subjects_dir, request.subject_dir
             )
             seed = int(seeds.spawn(1)[0].generate_state(1)[0])
-            source = open_simulated_subject(path, request.subject_dir, seed, protocol.arm.period_s)
+            source = open_simulated_subject(path, seed, protocol.arm.period_s)
         else:
             from xrm_teleop.devices.inputs import INPUTS, open_input, parse_spec
 

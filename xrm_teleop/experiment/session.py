@@ -275,7 +275,6 @@ class Session:
         rig = build_rig(
             self._rig_request(subject_dir), self.protocol, self.events, self.rig_configs, self.seeds
         )
-        self.controller_deadzone = rig.controller.config.deadzone
         event_file: EventFile | None = None
         try:
             self._prepare_subject(subject_dir)
@@ -579,18 +578,18 @@ class Session:
                 calibrated=cal.predictive,
             )
 
-    def _trial_columns(self, parquet: Path, read) -> dict[str, np.ndarray]:
+    def _trial_columns(self, parquet: Path) -> dict[str, np.ndarray]:
         """The trial's columns: from memory while the disk has refused its table."""
+        from xrm_teleop.experiment.recording import read_trial_table
+
         recorder = self.guard.pending.get(parquet)
         if recorder is not None and hasattr(recorder, "columns"):
             return recorder.columns()
-        return read(parquet)[0]
+        return read_trial_table(parquet)[0]
 
     def _calibrate(self, parquet: Path, learner: Learner) -> CalibratedThresholds | None:
         """Noise-calibrated thresholds from the training trial; None if it is too short."""
-        from xrm_teleop.experiment.recording import read_trial_table
-
-        columns = self._trial_columns(parquet, read_trial_table)
+        columns = self._trial_columns(parquet)
         if len(columns["tick"]) < 2:
             return None
         # the predictive task sees the frozen final weights, not the ones still learning

@@ -12,7 +12,13 @@ import pytest
 
 from xrm_teleop.cli.replay import add_arguments, run
 from xrm_teleop.errors import DataError
-from xrm_teleop.experiment.replay import discounted_return, evaluate, read_trial, relearn
+from xrm_teleop.experiment.replay import (
+    discounted_return,
+    evaluate,
+    frozen_predictions,
+    read_trial,
+    relearn,
+)
 from xrm_teleop.predict.learner import Learner, LearnerConfig
 from xrm_teleop.signals import Cue, JointCommand, ServoReadings, StickSample
 from xrm_teleop.trial_table import COLUMNS, ColumnBuffer, row_values
@@ -127,6 +133,16 @@ def test_relearn_with_logged_settings_reproduces_the_training_trial(tmp_path):
     assert meta["gamma"] == 0.92
     assert meta["task"] == "training"
     np.testing.assert_allclose(relearn(LearnerConfig(), read), cols["prediction"], atol=1e-9)
+
+
+def test_frozen_predictions_are_what_a_task_without_learning_logs(tmp_path):
+    learner = Learner()
+    write_trial(tmp_path / "training.parquet", learner, "training", True, 1200, 1)
+    trained = learner.weights.copy()
+    cols = write_trial(tmp_path / "predictive.parquet", learner, "predictive", False, 600, 2)
+    read, _ = read_trial(tmp_path / "predictive.parquet")
+    np.testing.assert_allclose(frozen_predictions(read, learner), cols["prediction"], atol=1e-9)
+    assert np.array_equal(learner.weights, trained)  # nothing learned on the way
 
 
 def test_replay_prints_a_table_and_writes_a_png(tmp_path, capsys):

@@ -32,6 +32,7 @@ import numpy as np
 from xrm_teleop.errors import ConfigError, DataError, XrmError
 from xrm_teleop.paper import PAPER_THRESHOLDS
 from xrm_teleop.predict.learner import (
+    Learner,
     LearnerConfig,
     check_layout,
     config_from_metadata,
@@ -231,6 +232,13 @@ def relearn(
     return run_table(columns, cfg, w, np.zeros(n, dtype=bool))[0]
 
 
+def frozen_predictions(columns: dict[str, np.ndarray], learner: Learner) -> np.ndarray:
+    """``learner``'s predictions over a trial's ``columns`` with its weights frozen (no
+    update on any row): what the predictive task sees once training has ended."""
+    n = len(columns["tick"])
+    return run_table(columns, learner.config, learner.weights, learn=np.zeros(n, bool))[0]
+
+
 # --- one replay: compute first, print and plot apart ---
 
 _LABELS = (
@@ -410,16 +418,13 @@ def predictive_lead(session_dir: Path) -> dict:
     """Open-loop check on the training trial: with the frozen weights and the predictive
     threshold, how long before each wall contact the cue would have come."""
     from xrm_teleop.experiment.recording import read_trial_table
-    from xrm_teleop.predict.learner import Learner
 
     training = next(iter(sorted(session_dir.glob("*-training.parquet"))))
     predictive = next(iter(sorted(session_dir.glob("*-predictive.parquet"))))
     columns, _ = read_trial_table(training)
     _, meta = read_trial_table(predictive)
     learner = Learner.load(session_dir / "weights.npz")
-    frozen, _ = run_table(
-        columns, learner.config, learner.weights, learn=np.zeros(len(columns["tick"]), bool)
-    )
+    frozen = frozen_predictions(columns, learner)
     threshold = float(meta["feedback_threshold"])
     metrics = evaluate(
         columns,

@@ -37,6 +37,7 @@ from xrm_teleop.experiment.folders import (
 )
 from xrm_teleop.experiment.protocol import Protocol, TaskSpec, load_protocol, with_task_seconds
 from xrm_teleop.experiment.questionnaire import append_answers, not_asked
+from xrm_teleop.experiment.replay import frozen_predictions
 from xrm_teleop.experiment.rerun_log import LiveTarget
 from xrm_teleop.experiment.rig_builder import (
     RigRequest,
@@ -49,7 +50,7 @@ from xrm_teleop.experiment.rig_builder import (
 )
 from xrm_teleop.interrupts import sigterm_as_interrupt
 from xrm_teleop.paper import PAPER_THRESHOLDS, TASKS
-from xrm_teleop.predict.learner import Learner, run_table
+from xrm_teleop.predict.learner import Learner
 from xrm_teleop.predict.policies import make_policy, preset_config
 from xrm_teleop.predict.thresholds import (
     CalibratedThresholds,
@@ -593,9 +594,7 @@ class Session:
         if len(columns["tick"]) < 2:
             return None
         # the predictive task sees the frozen final weights, not the ones still learning
-        frozen, _ = run_table(
-            columns, learner.config, learner.weights, learn=np.zeros(len(columns["tick"]), bool)
-        )
+        frozen = frozen_predictions(columns, learner)
         try:
             return calibrate_thresholds(
                 columns,

@@ -13,6 +13,7 @@ from xrm_teleop.experiment.study import (
     run_jobs,
     run_study,
     study_jobs,
+    write_csv,
 )
 
 
@@ -46,6 +47,8 @@ def test_short_study_through_local_processes(tmp_path):
     results = run_study(Protocol(), profiles, tmp_path, task_seconds=6.0, workers=2, progress=False)
     assert [r.job.subject for r in results] == ["sim-01", "sim-02"]
     assert all(r.complete for r in results)
+    # 4 tasks x 6 s at 20 Hz: 480 ticks, 24 simulated seconds per session
+    assert [(r.ticks, r.simulated_s) for r in results] == [(480, pytest.approx(24.0))] * 2
     _check_study_output(tmp_path, ["sim-01", "sim-02"])
 
 
@@ -141,3 +144,16 @@ def test_more_subjects_than_bundled_profiles_are_drawn_and_recorded(tmp_path):
         "sim-01",
         "sim-02",
     ]
+
+
+def test_write_csv_writes_the_rows_and_refuses_none(tmp_path):
+    from xrm_teleop.errors import DataError
+
+    path = write_csv(tmp_path / "grid.csv", [{"gamma": 0.9, "p": 0.01}, {"gamma": 0.92, "p": 0.2}])
+    assert list(csv.DictReader(path.read_text().splitlines())) == [
+        {"gamma": "0.9", "p": "0.01"},
+        {"gamma": "0.92", "p": "0.2"},
+    ]
+    with pytest.raises(DataError, match="empty.csv: no studies finished, nothing to write"):
+        write_csv(tmp_path / "empty.csv", [])
+    assert not (tmp_path / "empty.csv").exists()

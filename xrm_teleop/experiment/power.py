@@ -2,7 +2,7 @@
 
 For each n, ``replicates`` independent in-silico studies are run, each with its own seeds and
 its own n subjects drawn within the bundled profiles' parameter ranges
-(``study.with_generated_profiles``). Each study is the ordinary study (``study_jobs`` ->
+(``study.generated_profiles``). Each study is the ordinary study (``study_jobs`` ->
 ``run_job`` -> ``analysis.compute_analysis``) and its paired tests are the analysis's
 (``analysis.stats``: t-test, Wilcoxon, Cohen's d_z, rank-biserial r). This module only counts:
 the fraction of studies with p < alpha per comparison and test (the power, with a Wilson
@@ -16,8 +16,8 @@ trial tables can be deleted as soon as its numbers are out (``keep_sessions``): 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import functools
 import math
-import os
 import platform
 import shutil
 import time
@@ -29,15 +29,16 @@ import numpy as np
 
 from xrm_teleop.analysis.stats import COMPARISONS
 from xrm_teleop.config import check
-from xrm_teleop.errors import DataError
 from xrm_teleop.experiment.protocol import Protocol
 from xrm_teleop.experiment.study import (
     Job,
     find_profiles,
+    generated_profiles,
+    local_cpus,
     make_executor,
     run_job,
     study_jobs,
-    with_generated_profiles,
+    write_csv,
 )
 
 if TYPE_CHECKING:
@@ -132,20 +133,21 @@ def plan_studies(
     ``base`` (default: the bundled sim-01..05) only spans the parameter ranges; every subject
     of a replicate is drawn, none is a bundled profile.
     """
+    from xrm_teleop.subject import load_profile
+
     config.validate()
     base = base if base is not None else find_profiles(None)
+    loaded = [load_profile(path) for _, path in base]  # once, not once per replicate
     out = Path(out).resolve()  # workers (a Dask cluster's too) may run in another folder
     specs = []
     for n in config.ns:
         for r in range(config.replicates):
             subject_seed, session_seed = study_seeds(config.seed, n, r)
             folder = out / f"n{n:02d}" / f"rep{r:03d}"
-            # with_generated_profiles keeps the first len(base) and draws the rest within
-            # their span: asking for len(base) + n and dropping the base leaves n drawn ones.
-            drawn = with_generated_profiles(base, len(base) + n, subject_seed, folder / "profiles")
+            drawn = generated_profiles(loaded, n, subject_seed, folder / "profiles")
             jobs = study_jobs(
                 protocol,
-                drawn[len(base) :],
+                drawn,
                 folder,
                 session_seed,
                 config.task_seconds,
@@ -204,8 +206,7 @@ def run_study_spec(spec: StudySpec) -> StudyOutcome:
 
     t0 = time.perf_counter()
     results = [run_job(job) for job in spec.jobs]
-    period_s = float(spec.jobs[0].protocol.get("arm", {}).get("period_s", 0.05))
-    simulated_s = sum(r.ticks for r in results) * period_s
+    simulated_s = sum(r.simulated_s for r in results)
     analysis = compute_analysis(spec.folder)
     outcome = study_outcome(
         spec, analysis, all(r.complete for r in results), simulated_s, time.perf_counter() - t0
@@ -226,6 +227,11 @@ class PowerResult:
     @property
     def simulated_s(self) -> float:
         return sum(o.simulated_s for o in self.outcomes)
+
+    @functools.cached_property
+    def rows(self) -> list[dict[str, Any]]:
+        """power.csv's rows (``power_rows``), worked out once for the files and the console."""
+        return power_rows(self.outcomes, self.config.alpha)
 
 
 def run_power(
@@ -279,13 +285,9 @@ def run_power(
                 failures.append(f"n={spec.n} replicate {spec.replicate}: {exc!r}")
             bar.advance(sessions, spec.n)
             bar.advance(studies)
-    where = f"dask {dask_address}" if dask_address else f"{workers or _cpus()} local processes"
+    where = f"dask {dask_address}" if dask_address else f"{workers or local_cpus()} local processes"
     outcomes.sort(key=lambda o: (o.n, o.replicate))
     return PowerResult(config, outcomes, failures, time.perf_counter() - t0, where)
-
-
-def _cpus() -> int:
-    return os.cpu_count() or 1
 
 
 # ---- counting -------------------------------------------------------------------------------
@@ -439,18 +441,6 @@ def plot_power(
     return path
 
 
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> Path:
-    import csv
-
-    if not rows:
-        raise DataError(f"{path.name}: no studies finished, nothing to write")
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    return path
-
-
 def _fmt(v: float, digits: int = 2) -> str:
     return "n/a" if not math.isfinite(v) else f"{v:.{digits}f}"
 
@@ -478,6 +468,7 @@ def write_report(result: PowerResult, rows: list[dict[str, Any]], out: Path, fig
     cfg = result.config
     task = f"{cfg.task_seconds:g} s" if cfg.task_seconds else "the protocol's"
     failures = "\n".join(f"- {f}" for f in result.failures) or "- none"
+    cpus = local_cpus()
     text = f"""# Study power (xrm-teleop power)
 
 How often an in-silico study of n subjects finds the paper's effects. For each n,
@@ -490,7 +481,7 @@ summed shoulder load per trial).
 - studies: {len(result.outcomes)} ({cfg.replicates} per n for n = {", ".join(map(str, cfg.ns))}), \
 {sum(o.n for o in result.outcomes)} simulated sessions, task durations: {task}
 - run time: {result.wall_s:.0f} s wall on {result.workers} ({platform.machine()}, \
-{_cpus()} CPUs, Python {platform.python_version()}), {result.simulated_s / 3600:.1f} simulated hours
+{cpus} CPUs, Python {platform.python_version()}), {result.simulated_s / 3600:.1f} simulated hours
 - incomplete studies: {sum(not o.complete for o in result.outcomes)}
 
 Failed studies:
@@ -514,7 +505,7 @@ study, not a measurement of one. Per-study numbers: `replicates.csv`.
 
 def write_outputs(result: PowerResult, out: Path) -> dict[str, Path]:
     """power.csv, replicates.csv, power.png and report.md in ``out``."""
-    rows = power_rows(result.outcomes, result.config.alpha)
+    rows = result.rows
     files = {
         "power.csv": write_csv(out / "power.csv", rows),
         "replicates.csv": write_csv(out / "replicates.csv", replicate_rows(result.outcomes)),

@@ -9,8 +9,6 @@ readable, the trial marked incomplete, and prints the command that resumes the s
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import shlex
 import shutil
 import sys
@@ -37,8 +35,9 @@ from xrm_teleop.experiment.folders import (
     write_human_profile,
     write_session_toml,
 )
-from xrm_teleop.experiment.protocol import Protocol, TaskSpec, load_protocol
+from xrm_teleop.experiment.protocol import Protocol, TaskSpec, load_protocol, with_task_seconds
 from xrm_teleop.experiment.questionnaire import append_answers, not_asked
+from xrm_teleop.experiment.replay import frozen_predictions
 from xrm_teleop.experiment.rerun_log import LiveTarget
 from xrm_teleop.experiment.rig_builder import (
     RigRequest,
@@ -51,7 +50,7 @@ from xrm_teleop.experiment.rig_builder import (
 )
 from xrm_teleop.interrupts import sigterm_as_interrupt
 from xrm_teleop.paper import PAPER_THRESHOLDS, TASKS
-from xrm_teleop.predict.learner import Learner, run_table
+from xrm_teleop.predict.learner import Learner
 from xrm_teleop.predict.policies import make_policy, preset_config
 from xrm_teleop.predict.thresholds import (
     CalibratedThresholds,
@@ -187,18 +186,9 @@ class Session:
         self.subject = check_subject_id(options.subject)
         if isinstance(options.seed, bool) or not isinstance(options.seed, int) or options.seed < 0:
             raise ConfigError(f"--seed {options.seed!r}: must be a whole number >= 0")
-        self.protocol = protocol or load_protocol(options.protocol_path)
-        if options.task_seconds is not None:
-            period = self.protocol.arm.period_s
-            if not (math.isfinite(options.task_seconds) and options.task_seconds >= period):
-                raise ConfigError(
-                    f"--task-seconds {options.task_seconds:g}: must be at least one control "
-                    f"tick ({period:g} s)"
-                )
-            tasks = [
-                dataclasses.replace(t, duration_s=options.task_seconds) for t in self.protocol.tasks
-            ]
-            self.protocol = dataclasses.replace(self.protocol, tasks=tasks)
+        self.protocol = with_task_seconds(
+            protocol or load_protocol(options.protocol_path), options.task_seconds
+        )
         self.protocol.validate()
         self.simulated = is_simulated(options.input_spec)
         self.console = console
@@ -286,7 +276,6 @@ class Session:
         rig = build_rig(
             self._rig_request(subject_dir), self.protocol, self.events, self.rig_configs, self.seeds
         )
-        self.controller_deadzone = rig.controller.config.deadzone
         event_file: EventFile | None = None
         try:
             self._prepare_subject(subject_dir)
@@ -484,8 +473,9 @@ class Session:
         stem = folder / f"{index:02d}-{task.kind}"
         self._prepare_stages(rig, task, thresholds)
         threshold = thresholds.of(task.feedback)
+        n_ticks = int(round(task.duration_s / self.protocol.arm.period_s))
         if self.console is not None:
-            self.console.begin_task(self, task, index, threshold)
+            self.console.begin_task(self, task, index, threshold, n_ticks)
             if not self.options.non_interactive and not self.console.wait_for_start(task):
                 self.console.cancel_task(task)
                 self.events.emit("quit", f"experimenter quit before task {index} {task.kind}")
@@ -493,7 +483,6 @@ class Session:
         meta = self._task_metadata(rig, index, task, thresholds, versions)
         rig.recorder = self._open_recorder(stem, meta, task, threshold)
         event_file.task = task.kind
-        n_ticks = int(round(task.duration_s / self.protocol.arm.period_s))
         self.events.tick, self.events.time_s = 0, 0.0
         self.events.emit(
             "task_start",
@@ -590,24 +579,22 @@ class Session:
                 calibrated=cal.predictive,
             )
 
-    def _trial_columns(self, parquet: Path, read) -> dict[str, np.ndarray]:
+    def _trial_columns(self, parquet: Path) -> dict[str, np.ndarray]:
         """The trial's columns: from memory while the disk has refused its table."""
+        from xrm_teleop.experiment.recording import read_trial_table
+
         recorder = self.guard.pending.get(parquet)
         if recorder is not None and hasattr(recorder, "columns"):
             return recorder.columns()
-        return read(parquet)[0]
+        return read_trial_table(parquet)[0]
 
     def _calibrate(self, parquet: Path, learner: Learner) -> CalibratedThresholds | None:
         """Noise-calibrated thresholds from the training trial; None if it is too short."""
-        from xrm_teleop.experiment.recording import read_trial_table
-
-        columns = self._trial_columns(parquet, read_trial_table)
+        columns = self._trial_columns(parquet)
         if len(columns["tick"]) < 2:
             return None
         # the predictive task sees the frozen final weights, not the ones still learning
-        frozen, _ = run_table(
-            columns, learner.config, learner.weights, learn=np.zeros(len(columns["tick"]), bool)
-        )
+        frozen = frozen_predictions(columns, learner)
         try:
             return calibrate_thresholds(
                 columns,

@@ -18,14 +18,17 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from xrm_teleop.assets import SUBJECTS_DIR as REPO_SUBJECTS
 from xrm_teleop.config import from_mapping, to_mapping
 from xrm_teleop.errors import ConfigError, DataError
 from xrm_teleop.experiment.lifetime import die_with_parent, exit_if_orphaned
-from xrm_teleop.experiment.protocol import Protocol
+from xrm_teleop.experiment.protocol import Protocol, with_task_seconds
 from xrm_teleop.paper import BLIND_TASKS
+
+if TYPE_CHECKING:
+    from xrm_teleop.subject import SubjectProfile
 
 DEFAULT_PROFILES = tuple(f"sim-{i:02d}" for i in range(1, 6))
 
@@ -52,6 +55,7 @@ class JobResult:
     complete: bool
     wall_s: float
     ticks: int
+    simulated_s: float  # ticks x the protocol's control period
 
 
 def run_job(job: Job) -> JobResult:
@@ -78,12 +82,14 @@ def run_job(job: Job) -> JobResult:
     )
     result = run_session(options, protocol=protocol)
     exit_if_orphaned()  # SIGTERM from a dying parent ended the session: do not go on
+    ticks = sum(t.ticks for t in result.trials)
     return JobResult(
         job,
         str(result.folder),
         result.complete,
         time.perf_counter() - t0,
-        sum(t.ticks for t in result.trials),
+        ticks,
+        ticks * protocol.arm.period_s,
     )
 
 
@@ -109,12 +115,20 @@ def with_generated_profiles(
     (``subject.sample_profiles``), written to ``folder`` so the study records who they were."""
     if n <= len(profiles):
         return profiles[:n]
-    from xrm_teleop.subject import load_profile, sample_profiles, write_profile
+    from xrm_teleop.subject import load_profile
 
     base = [load_profile(path) for _, path in profiles]
-    extra = sample_profiles(n - len(profiles), seed, base)
-    written = [(p.id, write_profile(p, folder / p.id)) for p in extra]
-    return profiles + written
+    return profiles + generated_profiles(base, n - len(profiles), seed, folder)
+
+
+def generated_profiles(
+    base: list[SubjectProfile], n: int, seed: int, folder: Path
+) -> list[tuple[str, Path]]:
+    """``n`` new subjects drawn within the span of the loaded ``base`` profiles, each written
+    to ``folder/<id>/profile.toml`` (subject ``k`` depends only on ``seed`` and ``k``)."""
+    from xrm_teleop.subject import sample_profiles, write_profile
+
+    return [(p.id, write_profile(p, folder / p.id)) for p in sample_profiles(n, seed, base)]
 
 
 # A Dask scheduler answers a connection at once with a handshake of a few hundred bytes.
@@ -169,6 +183,11 @@ def check_dask_address(address: str, timeout_s: float = DASK_TIMEOUT_S) -> None:
         )
 
 
+def local_cpus() -> int:
+    """This machine's cores (os.cpu_count may not know): the default number of workers."""
+    return os.cpu_count() or 1
+
+
 @contextlib.contextmanager
 def make_executor(workers: int | None, dask_address: str | None):
     """A concurrent.futures executor: local processes, or a Dask cluster's executor."""
@@ -194,7 +213,7 @@ def make_executor(workers: int | None, dask_address: str | None):
     else:
         if workers is not None and (not isinstance(workers, int) or workers < 1):
             raise ConfigError(f"--workers {workers!r}: must be a whole number >= 1")
-        n = workers or os.cpu_count() or 1
+        n = workers or local_cpus()
         # spawn, not fork: a forked child inherits the parent's rerun/pybullet threads' locks
         # and can deadlock; spawned workers start clean. The initializer ties each worker's
         # life to this process: a SIGKILLed study leaves no worker running queued jobs.
@@ -260,22 +279,6 @@ def fresh_out_dir(out: Path | None, stem: str = "study") -> Path:
     return out
 
 
-def check_task_seconds(protocol: Protocol, task_seconds: float | None) -> None:
-    """Refuse a ``task_seconds`` override that is not a finite span of at least one tick,
-    in the parent, before any folder exists (the workers would each fail on it)."""
-    if task_seconds is None:
-        return
-    period = protocol.arm.period_s
-    if not (isinstance(task_seconds, int | float) and math.isfinite(task_seconds)) or (
-        task_seconds < period
-    ):
-        raise ConfigError(
-            f"--task-seconds {task_seconds:g}: must be at least one control tick ({period:g} s)"
-        )
-    if task_seconds > 4 * 3600:
-        raise ConfigError(f"--task-seconds {task_seconds:g}: must be at most 14400 s (4 h)")
-
-
 def study_jobs(
     protocol: Protocol,
     profiles: list[tuple[str, Path]],
@@ -285,8 +288,8 @@ def study_jobs(
     rerun: bool,
     label: str = "",
 ) -> list[Job]:
-    check_task_seconds(protocol, task_seconds)
-    data = to_mapping(protocol)
+    # checked here, in the parent: the workers would each fail on a bad --task-seconds
+    data = to_mapping(with_task_seconds(protocol, task_seconds))
     return [
         Job(
             subject=name,
@@ -464,10 +467,14 @@ def grid_outcome(result) -> dict[str, Any]:
     return out
 
 
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> Path:
+    """``rows`` as a CSV table, the first row's keys as its header (DataError if none)."""
     import csv
 
+    if not rows:
+        raise DataError(f"{path.name}: no studies finished, nothing to write")
     with open(path, "w", newline="", encoding="utf-8") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
+    return path

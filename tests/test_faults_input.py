@@ -226,6 +226,26 @@ def test_di149_emulator_refuses_non_finite_settings(capsys, option, value, messa
     assert message in _one_line_error(capsys, exc.value.code)
 
 
+POWER_ATTACKS = {
+    ("--seed", "-1"): "--seed: -1 is too small",
+    ("--workers", "0"): "--workers: 0 is too small",
+    ("--replicates", "0"): "--replicates: 0 is too small",
+    ("--task-seconds", "nan"): "--task-seconds: nan: must be a positive, finite",
+    ("--alpha", "nan"): "--alpha: must be between 0 and 1",
+}
+
+
+@pytest.mark.parametrize("args", POWER_ATTACKS)
+def test_power_arguments_are_checked_before_the_output_folder_exists(tmp_path, capsys, args):
+    out = tmp_path / "out"
+    try:
+        code = main(["power", *args, "--out", str(out)])
+    except SystemExit as exc:  # argparse's own refusal: a usage line, exit 2
+        code = exc.code
+    assert POWER_ATTACKS[args] in _one_line_error(capsys, code)
+    assert not out.exists()
+
+
 def test_demo_task_seconds_is_checked_before_the_output_folder_exists(tmp_path, capsys):
     out = tmp_path / "out"
     code = main(["demo", "--task-seconds", "0.001", "--out", str(out), "--no-rerun"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from xrm_teleop.cli.args import seconds, whole
 from xrm_teleop.errors import ConfigError
 
 
@@ -24,18 +25,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="subjects per study, comma list (default 3,5,8,12)",
     )
     parser.add_argument(
-        "--replicates", type=int, default=20, help="independent studies per n (default 20)"
+        "--replicates", type=whole(1), default=20, help="independent studies per n (default 20)"
     )
     parser.add_argument(
-        "--task-seconds", type=float, help="shorter tasks for a quick look (default: 300 s)"
+        "--task-seconds", type=seconds, help="shorter tasks for a quick look (default: 300 s)"
     )
     parser.add_argument("--alpha", type=float, default=0.05, help="significance level")
-    parser.add_argument("--seed", type=int, default=0, help="every study's seeds derive from it")
+    parser.add_argument(
+        "--seed", type=whole(0), default=0, help="every study's seeds derive from it"
+    )
     parser.add_argument("--protocol", help="protocol TOML (default: the study's, as in the demo)")
     parser.add_argument(
         "--out", type=Path, help="output folder (default out/power-<UTC time>; never reused)"
     )
-    parser.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    parser.add_argument(
+        "--workers", type=whole(1), help="local worker processes (default: all cores)"
+    )
     parser.add_argument("--dask", dest="dask_address", help="run on a Dask cluster at this address")
     parser.add_argument(
         "--keep-sessions",

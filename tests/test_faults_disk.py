@@ -151,6 +151,46 @@ def test_events_file_keeps_lines_in_order_through_a_full_disk(tmp_path, monkeypa
     assert guard.clean is False and not guard.pending
 
 
+def test_a_torn_journal_batch_is_cut_back_and_the_rows_written_once(tmp_path, monkeypatch):
+    from xrm_teleop.experiment.recording import TrialRecorder, repair_trial
+    from xrm_teleop.signals import Cue, JointCommand, Prediction, StickSample
+    from xrm_teleop.sim.servo import ServoBank
+
+    readings = ServoBank().read((0.0,) * 4, (0.0,) * 4, (0.0,) * 4, 0.05, False)
+    recorder = TrialRecorder(tmp_path / "t", {"task": "training"}, rerun=False)
+
+    def log(ticks: range) -> None:
+        for k in ticks:
+            recorder.log(k, k * 0.05, StickSample(), JointCommand(0, 0.0), readings,
+                         Prediction(), Cue(), False)  # fmt: skip
+
+    def ticks_after_a_kill() -> list[int]:
+        """The ticks a SIGKILL now would leave readable (a copy of the files, repaired)."""
+        killed = tmp_path / f"killed-{len(recorder)}"
+        killed.mkdir()
+        for p in (recorder.parquet_path, recorder.journal_path):
+            shutil.copy(p, killed / p.name)
+        assert repair_trial(killed / "t.parquet") is True
+        return read_trial_table(killed / "t.parquet")[0]["tick"].tolist()
+
+    log(range(10))
+    assert recorder.flush() is True
+    good_size = recorder.journal_path.stat().st_size
+    disk = Refusing(monkeypatch)
+    log(range(10, 20))
+    assert recorder.flush() is False  # half the batch reached the disk, then ENOSPC
+    assert recorder.journal_path.stat().st_size == good_size  # the torn half cut off again
+    # what a SIGKILL now would leave: the journal cut back to its last whole batch
+    assert ticks_after_a_kill() == list(range(10))
+    disk.on = False
+    log(range(20, 30))
+    assert recorder.flush() is True
+    # the retried batch follows the good one directly: no hole, no copy of the torn half
+    assert ticks_after_a_kill() == list(range(30))
+    recorder.close(True)
+    assert read_trial_table(tmp_path / "t.parquet")[0]["tick"].tolist() == list(range(30))
+
+
 def test_whole_files_are_replaced_atomically_or_not_at_all(tmp_path, monkeypatch):
     path = tmp_path / "session.toml"
     atomic_write(path, b"old")

@@ -57,6 +57,22 @@ def write_all(fd: int, data: bytes | memoryview) -> None:
         view = view[n:]
 
 
+def append_record(fd: int, data: bytes | memoryview, size: int, sync: bool = False) -> int:
+    """Append one whole record at ``size`` (the file's last good length) or none: a failed
+    write (or fsync: EIO) is cut back to ``size``, so a retry never leaves a torn or doubled
+    record. Returns the new good length."""
+    try:
+        write_all(fd, data)
+        if sync:
+            os.fsync(fd)
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.ftruncate(fd, size)
+            os.lseek(fd, size, os.SEEK_SET)  # a descriptor without O_APPEND stays past the cut
+        raise
+    return size + memoryview(data).nbytes
+
+
 def atomic_write(path: Path, data: bytes | Callable[[int], None]) -> None:
     """Replace ``path`` with ``data`` (bytes, or a function writing to an fd) atomically.
 
@@ -226,14 +242,7 @@ class AppendFile:
         self._busy = True
         try:
             while self._queue:
-                data = b"".join(self._queue)
-                try:
-                    write_all(self._fd, data)
-                except OSError:
-                    with contextlib.suppress(OSError):
-                        os.ftruncate(self._fd, self._size)
-                    raise
-                self._size += len(data)
+                self._size = append_record(self._fd, b"".join(self._queue), self._size)
                 del self._queue[: len(self._queue)]
         finally:
             self._busy = False

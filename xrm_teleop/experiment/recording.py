@@ -53,11 +53,11 @@ import pyarrow.parquet as pq
 from xrm_teleop.assets import URDF_DIR
 from xrm_teleop.durable import (
     DiskGuard,
+    append_record,
     atomic_write,
     describe_error,
     fsync_dir,
     tmp_path_of,
-    write_all,
 )
 from xrm_teleop.errors import DataError
 from xrm_teleop.events import Event, EventLog
@@ -515,18 +515,8 @@ class TrialRecorder:
             self.flushes += 1
 
     def _append(self, data: pa.Buffer, sync: bool = False) -> None:
-        """One whole record or none: a failed write (or fsync: EIO) is cut back to the last
-        good length, so the retry never leaves a torn or a doubled batch in the journal."""
-        try:
-            write_all(self._fd, data)
-            if sync:
-                os.fsync(self._fd)
-        except OSError:
-            with contextlib.suppress(OSError):
-                os.ftruncate(self._fd, self._journal_size)
-                os.lseek(self._fd, self._journal_size, os.SEEK_SET)
-            raise
-        self._journal_size += data.size
+        """One whole batch in the journal or none (``durable.append_record``)."""
+        self._journal_size = append_record(self._fd, data, self._journal_size, sync)
 
     def _send_rerun(self) -> None:
         if self._rerun is None:

@@ -41,6 +41,18 @@ def _one_line_error(capsys, code: int) -> str:
     return err
 
 
+def _refusal(capsys, argv: list[str], exit_code: int | None = None) -> str:
+    """Run the command line; its error (argparse's usage refusal, exit 2, counts too)."""
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    err = _one_line_error(capsys, code)
+    if exit_code is not None:
+        assert code == exit_code, err
+    return err
+
+
 RIG_ATTACKS = {
     "[di149]\nstale_s = inf\n": "di149.stale_s: inf is not allowed",
     "[sleeve]\nhello_timeout_s = inf\n": "sleeve.hello_timeout_s: inf is not allowed",
@@ -159,11 +171,7 @@ STUDY_ATTACKS = {
 @pytest.mark.parametrize("args", STUDY_ATTACKS)
 def test_study_arguments_are_checked_before_the_output_folder_exists(tmp_path, capsys, args):
     out = tmp_path / "out"
-    try:
-        code = main(["study", *args, "--out", str(out), "--no-analysis"])
-    except SystemExit as exc:  # argparse's own refusal: a usage line, exit 2
-        code = exc.code
-    err = _one_line_error(capsys, code)
+    err = _refusal(capsys, ["study", *args, "--out", str(out), "--no-analysis"])
     assert STUDY_ATTACKS[args] in err
     assert not out.exists()
 
@@ -179,13 +187,9 @@ CALIBRATE_ATTACKS = {
 
 @pytest.mark.parametrize("args", CALIBRATE_ATTACKS)
 def test_calibrate_arguments_are_refused_before_any_device_opens(tmp_path, capsys, args):
-    try:
-        code = main(["calibrate", "--input", "di149:/dev/null", *args, "--rig-name", "r",
-                     "--calibration-dir", str(tmp_path / "cal")])
-    except SystemExit as exc:  # argparse's own refusal: a usage line, exit 2
-        code = exc.code
-    err = _one_line_error(capsys, code)
-    assert CALIBRATE_ATTACKS[args] in err
+    argv = ["calibrate", "--input", "di149:/dev/null", *args, "--rig-name", "r",
+            "--calibration-dir", str(tmp_path / "cal")]  # fmt: skip
+    assert CALIBRATE_ATTACKS[args] in _refusal(capsys, argv)
     assert not (tmp_path / "cal").exists()
 
 
@@ -207,9 +211,7 @@ NUMBER_ATTACKS = [
 @pytest.mark.parametrize(("argv", "message"), NUMBER_ATTACKS, ids=lambda v: " ".join(v)[:40])
 def test_numbers_on_the_command_line_are_refused_with_a_message(capsys, argv, message):
     """Each of these was a ValueError/ZeroDivisionError traceback once the command ran."""
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert message in _one_line_error(capsys, exc.value.code)
+    assert message in _refusal(capsys, argv, exit_code=2)  # argparse's own refusal
 
 
 @pytest.mark.parametrize(
@@ -221,9 +223,7 @@ def test_numbers_on_the_command_line_are_refused_with_a_message(capsys, argv, me
     ],
 )
 def test_di149_emulator_refuses_non_finite_settings(capsys, option, value, message):
-    with pytest.raises(SystemExit) as exc:
-        main(["di149-emulator", option, value])
-    assert message in _one_line_error(capsys, exc.value.code)
+    assert message in _refusal(capsys, ["di149-emulator", option, value], exit_code=2)
 
 
 POWER_ATTACKS = {
@@ -238,11 +238,7 @@ POWER_ATTACKS = {
 @pytest.mark.parametrize("args", POWER_ATTACKS)
 def test_power_arguments_are_checked_before_the_output_folder_exists(tmp_path, capsys, args):
     out = tmp_path / "out"
-    try:
-        code = main(["power", *args, "--out", str(out)])
-    except SystemExit as exc:  # argparse's own refusal: a usage line, exit 2
-        code = exc.code
-    assert POWER_ATTACKS[args] in _one_line_error(capsys, code)
+    assert POWER_ATTACKS[args] in _refusal(capsys, ["power", *args, "--out", str(out)])
     assert not out.exists()
 
 

@@ -201,6 +201,7 @@ def test_keys_pattern_needs_a_terminal(monkeypatch):
 
 def test_the_keys_pattern_reads_the_shared_terminal_reader_until_q(capsys):
     import os
+    import termios
     import threading
     import time
 
@@ -223,7 +224,9 @@ def test_the_keys_pattern_reads_the_shared_terminal_reader_until_q(capsys):
 
     try:
         done.start()
-        assert wait_for(lambda: keys._saved is not None)  # before cbreak a key waits for Enter
+        # a key typed before cbreak waits for Enter, and one typed while it is being set is
+        # flushed (TCSAFLUSH): wait for the mode itself, not for the reader's note of it
+        assert wait_for(lambda: not termios.tcgetattr(slave)[3] & termios.ICANON)
         os.write(master, b"l")
         assert wait_for(lambda: stick.mode == "l")
         os.write(master, b"x")

@@ -104,13 +104,13 @@ def _drive_by_keys(stick: KeyStick, keys: TerminalKeys | None = None) -> None:
                 select.select([keys.fd], [], [], 0.1)  # a key, or time to redraw the status
                 for name, _ in keys.take_stick():
                     if name in ARROWS:  # not this stick's keys; space and tab pass unnoticed
-                        note = f"   (unknown key {name}: {KEY_HELP})"
+                        note = f"   (unknown key {name})"
                 for ch in keys.take_chars():
                     if ch in "qQ":
                         return
                     known = stick.press(ch)
                     if not ch.isspace():
-                        note = "" if known else f"   (unknown key {ch!r}: {KEY_HELP})"
+                        note = "" if known else f"   (unknown key {ch!r})"
     finally:
         sys.stdout.write("\n")
         sys.stdout.flush()

@@ -346,6 +346,28 @@ def _direct_summed_load(root: Path) -> dict[str, dict[str, float]]:
     return out
 
 
+def _direct_bins(root: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per task: (visits %, summed load) per 32-unit shoulder bin, mean over subjects, straight
+    from the latest sessions' complete tables (as ``_direct_summed_load``)."""
+    per_task: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    latest = [sorted((d / "sessions").iterdir())[-1] for d in (root / "subjects").iterdir()]
+    for f in sorted(f for session in latest for f in session.glob("*.parquet")):
+        meta = json.loads(pq.read_schema(f).metadata[b"xrm_teleop"])
+        if not meta["complete"]:
+            continue
+        cols = pq.read_table(f, columns=["shoulder_position", "shoulder_load_magnitude"])
+        bins = cols.column(0).to_numpy().astype(int) // 32
+        load = cols.column(1).to_numpy().astype(float)
+        visits = 100 * np.bincount(bins, minlength=32)[:32] / len(bins)
+        per_task.setdefault(meta["task"], []).append(
+            (visits, np.bincount(bins, weights=load, minlength=32)[:32])
+        )
+    return {
+        t: (np.mean([v for v, _ in rows], axis=0), np.mean([x for _, x in rows], axis=0))
+        for t, rows in per_task.items()
+    }
+
+
 def test_study_report_end_to_end(tmp_path):
     root = make_study(tmp_path / "study")
     result = analyze_path(root)
@@ -356,6 +378,7 @@ def test_study_report_end_to_end(tmp_path):
         "report.md",
         "summary.csv",
         "trials.csv",
+        "bins.csv",
         "stats.json",
         "fig-key-finding.png",
         "fig-bins-aggregate.png",
@@ -394,6 +417,16 @@ def test_study_report_end_to_end(tmp_path):
     for row in rows:
         assert float(row["summed_load"]) == pytest.approx(direct[row["task"]][row["subject"]])
         assert row["n_trials"] == "1"
+
+    # bins.csv: the bin figures' numbers, equal to binning the tables directly
+    with (out / "bins.csv").open() as f:
+        bin_rows = list(csv.DictReader(f))
+    for task, (visits, summed) in _direct_bins(root).items():
+        mine = [r for r in bin_rows if r["task"] == task]
+        assert [int(r["bin"]) for r in mine] == list(range(32))
+        assert {r["n_subjects"] for r in mine} == {"3"}
+        np.testing.assert_allclose([float(r["visits_pct_mean"]) for r in mine], visits)
+        np.testing.assert_allclose([float(r["summed_load_mean"]) for r in mine], summed)
 
     # the synthetic design makes predictive lowest and no feedback highest
     means = {k: v["mean"] for k, v in stats_json["conditions"].items()}

@@ -482,6 +482,7 @@ def _section_files(result: AnalysisResult) -> list[str]:
         "",
         "- `summary.csv`: one row per subject × task",
         "- `trials.csv`: one row per trial",
+        "- `bins.csv`: the bin figures' numbers (visits % and summed load per task and bin)",
         "- `stats.json`: the statistics above, and every setting in full (calibrations included)",
     ]
 
@@ -555,6 +556,24 @@ def write_trials_csv(result: AnalysisResult, path: Path) -> Path:
     return path
 
 
+def write_bins_csv(result: AnalysisResult, path: Path) -> Path:
+    """The numbers behind the bin figures: per task and bin, visits (% of ticks) and summed
+    load, mean and sd over subjects (each subject the mean of their trials)."""
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["task", "bin", "n_subjects", "visits_pct_mean", "visits_pct_sd",
+                    "summed_load_mean", "summed_load_sd"])  # fmt: skip
+        for task in ordered_tasks(result.bins):
+            b = result.bins[task]
+            n = len(b.subjects)
+            nan = np.full(b.mean_fraction.shape, math.nan)  # one subject: no spread, not 0
+            sd_fraction, sd_load = (b.sd_fraction, b.sd_load) if n > 1 else (nan, nan)
+            columns = (100 * b.mean_fraction, 100 * sd_fraction, b.mean_load, sd_load)
+            for k, values in enumerate(zip(*columns, strict=True)):
+                w.writerow([task, k, n, *(_csv_value(float(v)) for v in values)])
+    return path
+
+
 def write_stats_json(result: AnalysisResult, path: Path) -> Path:
     """The statistics, what was left out, and the full settings record (report.md shows only
     the numbers a reader needs of it)."""
@@ -575,7 +594,8 @@ def write_stats_json(result: AnalysisResult, path: Path) -> Path:
 
 
 def write_report(result: AnalysisResult, out_dir: str | Path, *, figures: bool = True) -> Path:
-    """Write report.md, summary.csv, trials.csv, stats.json (and PNGs) into ``out_dir``."""
+    """Write report.md, summary.csv, trials.csv, bins.csv, stats.json (and PNGs) into
+    ``out_dir``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     result.out_dir = out_dir
@@ -595,6 +615,7 @@ def write_report(result: AnalysisResult, out_dir: str | Path, *, figures: bool =
             )
     write_summary_csv(result, out_dir / "summary.csv")
     write_trials_csv(result, out_dir / "trials.csv")
+    write_bins_csv(result, out_dir / "bins.csv")
     write_stats_json(result, out_dir / "stats.json")
     report = out_dir / "report.md"
     report.write_text(render_markdown(result), encoding="utf-8")

@@ -171,8 +171,9 @@ def test_hand_made_trial_metrics():
     # contact runs: ticks 2-3 and 6-7 -> 2 contacts, 4 ticks * 50 ms
     assert m.n_contacts == 2
     assert m.time_in_contact_s == pytest.approx(0.2)
-    # tactor onsets at ticks 1, 4 and 10
+    # tactor onsets at ticks 1, 4 and 10; on at ticks 1-2, 4-6 and 10: 6 ticks * 50 ms
     assert m.n_cues == 3
+    assert m.cue_on_s == pytest.approx(0.3)
     # contact at t=0.10 s: last cue onset t=0.05 -> 0.05; at t=0.30 s: onset t=0.20 -> 0.10
     assert m.lead_times_s == pytest.approx([0.05, 0.10])
     assert m.median_lead_time_s == pytest.approx(0.075)
@@ -226,6 +227,7 @@ def test_missing_optional_columns_give_nan_not_errors():
     # no contact and no tactor column: the counts are unknown, not zero
     assert math.isnan(m.n_contacts)
     assert math.isnan(m.n_cues)
+    assert math.isnan(m.cue_on_s)
     assert math.isnan(m.false_alarms)
     assert math.isnan(m.cued_contacts)
     assert not m.contact_known
@@ -649,8 +651,10 @@ def test_unknown_contact_is_na_with_a_note_not_zero(tmp_path):
     assert len(b_table_rows) == 4
     for line in b_table_rows:
         cells = [c.strip() for c in line.strip("|").split("|")]
-        # contacts, contact s, false alarms, median lead s; cues are known (the tactor log)
-        assert [cells[i] for i in (5, 6, 8, 9)] == ["n/a"] * 4
+        # contacts, contact s, false alarms, median lead s; cues and cue time are known (the
+        # tactor log)
+        assert [cells[i] for i in (5, 6, 9, 10)] == ["n/a"] * 4
+        assert "n/a" not in (cells[7], cells[8])
         assert cells[7] != "n/a"
     a_table_rows = [line for line in per_subject.splitlines() if line.startswith("| A |")]
     assert all("n/a" not in line for line in a_table_rows)

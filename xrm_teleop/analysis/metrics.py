@@ -72,6 +72,7 @@ class TrialMetrics:
     time_in_contact_s: float
     n_contacts: int | float  # a count; NaN when contact is unknown
     n_cues: int | float  # shoulder tactor onsets; NaN without a tactor column
+    cue_on_s: float  # time the shoulder tactor was on; NaN without a tactor column
     false_alarms: int | float  # NaN when contact or the cue is unknown
     lead_times_s: list[float]  # one per contact onset; NaN where no cue preceded it
     median_lead_time_s: float  # over the cued onsets only
@@ -268,7 +269,8 @@ def compute_metrics(
     speed = columns.get("shoulder_speed")
     outward = heading_outward(position, speed) if speed is not None and n else None
     touch = ContactMeasures.of(contact, period_s)
-    cues = CueMeasures.of(time_s, contact, cue_onsets(columns, config), outward, config)
+    cue_on = cue_onsets(columns, config)
+    cues = CueMeasures.of(time_s, contact, cue_on, outward, config)
     at_walls = wall_ticks(position, config)
     visits, summed_bins = bin_profile(position, load, config)
     return TrialMetrics(
@@ -285,6 +287,7 @@ def compute_metrics(
         time_in_contact_s=touch.time_in_contact_s,
         n_contacts=touch.n_contacts,
         n_cues=cues.n_cues,
+        cue_on_s=NAN if cue_on is None else int(np.count_nonzero(cue_on)) * period_s,
         false_alarms=cues.false_alarms,
         lead_times_s=cues.lead_times_s,
         median_lead_time_s=cues.median_lead_time_s,

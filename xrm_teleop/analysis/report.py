@@ -286,6 +286,7 @@ PER_SUBJECT_COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("contacts", "n_contacts", 3),
     ("contact s", "time_in_contact_s", 3),
     ("cues", "n_cues", 3),
+    ("cue on s", "cue_on_s", 3),
     ("false alarms", "false_alarms", 3),
     ("median lead s", "median_lead_time_s", 3),
     ("at walls s", "time_at_walls_s", 4),

@@ -40,6 +40,7 @@ SUMMARY_FIELDS: tuple[str, ...] = (
     "time_in_contact_s",
     "n_contacts",
     "n_cues",
+    "cue_on_s",
     "false_alarms",
     "cued_contacts",
     "median_lead_time_s",

@@ -30,10 +30,13 @@ rerun entity tree (stage names, as in the loop)::
                                (the raw register, bit 10 = CW, stays in the trial table)
     /learner/prediction, /learner/cumulant, /thresholds/<name>
     /tactors/intensity         one series per tactor
+    /tuning/forecast, /tuning/threshold, /tuning/gamma, /tuning/signal   a tuned trial only:
+                               the tuned cue's forecast and threshold (load units), its GVF's
+                               gamma, and the user's signals (1 too early ... 4 disapprove)
     /reach/target, /reach/fingertip   a reach task's target on show (from its target_shown
                                events) and the fingertip pad (forward kinematics of Present
                                Position), in the 3D view
-    /events                    TextLog of every EventLog event
+    /events                    TextLog of every EventLog event (feedback signals included)
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 from urllib.parse import urlparse
 
 import numpy as np
@@ -57,6 +61,7 @@ import numpy as np
 from xrm_teleop.assets import URDF_DIR
 from xrm_teleop.errors import DataError
 from xrm_teleop.events import WARNING_KINDS, Event
+from xrm_teleop.paper import FEEDBACK_TUNED
 from xrm_teleop.signals import JOINTS, TACTORS
 from xrm_teleop.sim.servo import RAD_PER_UNIT, is_cw, magnitude
 from xrm_teleop.trial_table import ColumnBuffer, json_default
@@ -151,6 +156,8 @@ _SENT_COLUMNS = (
     *(f"tactor_{t}" for t in TACTORS),
     "contact",
 )
+# a tuned trial's extra columns (trial_table.TUNING_COLUMNS), sent as /tuning/...
+_TUNED_COLUMNS = ("feedback_signal", "tuned_gamma", "tuned_threshold", "tuned_forecast")
 
 
 class _LiveSender(threading.Thread):
@@ -206,6 +213,8 @@ class RerunTrialLog:
         metadata = metadata or {}
         self.thresholds = dict(thresholds or {})
         self.active = active_threshold_names(self.thresholds, str(metadata.get("feedback", task)))
+        self.tuned = metadata.get("feedback") == FEEDBACK_TUNED
+        self._sent_columns = (*_SENT_COLUMNS, *(_TUNED_COLUMNS if self.tuned else ()))
         self._recording_id = recording_id
         self._tree = rr.urdf.UrdfTree.from_file_path(arm_urdf)
         found = [self._tree.get_joint_by_name(j) for j in JOINTS]
@@ -219,7 +228,7 @@ class RerunTrialLog:
             from xrm_teleop.reach.geometry import arm_geometry
 
             self._geom = arm_geometry(urdf_dir)
-        blueprint = trial_blueprint()
+        blueprint = trial_blueprint(self.tuned)
         rec = self._new_stream()
         rec.save(path, default_blueprint=blueprint)
         self.rec = rec
@@ -278,7 +287,7 @@ class RerunTrialLog:
         names = [f"{j} (CCW +)" for j in JOINTS]
         colors = list(_JOINT_COLORS)
         step = rr.components.InterpolationMode.StepAfter
-        styles = {
+        styles: dict[str, Any] = {
             "/input/stick": rr.SeriesLines(names=["stick x", "stick y"]),
             "/servos/position": rr.SeriesLines(names=list(JOINTS), colors=colors),
             "/servos/load_signed": rr.SeriesLines(names=names, colors=colors),
@@ -294,6 +303,28 @@ class RerunTrialLog:
                 names=["contact (ground truth)"], interpolation_mode=step
             ),
         }
+        if self.tuned:
+            styles.update(
+                {
+                    "/tuning/forecast": rr.SeriesLines(names=["forecast (load scale)"]),
+                    "/tuning/threshold": rr.SeriesLines(
+                        names=["tuned threshold (active)"],
+                        colors=[(220, 40, 40)],
+                        widths=1.5,
+                        interpolation_mode=step,
+                    ),
+                    "/tuning/gamma": rr.SeriesLines(
+                        names=["gamma of the GVF in force"], interpolation_mode=step
+                    ),
+                    # a signal is a moment, not a level: points, not a line between them
+                    "/tuning/signal": rr.SeriesPoints(
+                        names=["signal: 1 too early, 2 too late, 3 approve, 4 disapprove"],
+                        colors=[(118, 42, 131)],
+                        markers=["diamond"],
+                        marker_sizes=[4.0],
+                    ),
+                }
+            )
         for name in self.thresholds:
             active = name in self.active
             # only the policy's own threshold switches tactors; the rest are for comparison
@@ -351,7 +382,7 @@ class RerunTrialLog:
         a = stream.sent
         col = None
         if n > a:
-            col = {name: buffer.column(name)[a:n] for name in _SENT_COLUMNS}
+            col = {name: buffer.column(name)[a:n] for name in self._sent_columns}
             if copy:
                 col = {name: values.copy() for name, values in col.items()}
             stream.sent = n
@@ -384,6 +415,8 @@ class RerunTrialLog:
             scalars("/learner/cumulant", stack("cumulant"))
             scalars("/tactors/intensity", stack(*(f"tactor_{t}" for t in TACTORS)))
             scalars("/arm/contact", stack("contact"))
+            if self.tuned:
+                self._send_tuning(rec, col, index, scalars)
             for name, joint in zip(JOINTS, self._joints):
                 # Present Position, not the physics angle: the view then matches a real rig
                 q = (col[f"{name}_position"].astype(np.float64) - 512.0) * RAD_PER_UNIT
@@ -453,6 +486,24 @@ class RerunTrialLog:
                 ),
             )
 
+    def _send_tuning(self, rec, col, index, scalars) -> None:
+        """A tuned trial: the cue's forecast, threshold and gamma; the signals as points."""
+        rr = self._rr
+        scalars("/tuning/forecast", col["tuned_forecast"].astype(np.float64)[:, None])
+        scalars("/tuning/threshold", col["tuned_threshold"].astype(np.float64)[:, None])
+        scalars("/tuning/gamma", col["tuned_gamma"].astype(np.float64)[:, None])
+        signal = np.asarray(col["feedback_signal"])
+        at = np.flatnonzero(signal)
+        if at.size:
+            rec.send_columns(
+                "/tuning/signal",
+                [
+                    rr.TimeColumn("tick", sequence=col["tick"][at]),
+                    rr.TimeColumn("time_s", duration=col["time_s"][at]),
+                ],
+                rr.Scalars.columns(scalars=signal[at].astype(np.float64)),
+            )
+
     def close(self, buffer: ColumnBuffer | None = None) -> None:
         """Flush and detach the file sink (writes the .rrd footer); end the live stream.
 
@@ -487,12 +538,12 @@ class RerunTrialLog:
         threading.Thread(target=rec.disconnect, name="rerun-live-close", daemon=True).start()
 
 
-def trial_blueprint():
+def trial_blueprint(tuned: bool = False):
     """3D arm and box beside load / prediction / tactor panels, with the event log below.
 
     The same for every trial: the viewer keeps one blueprint per application, so a layout
     naming one trial's threshold entities would hide another trial's (``/thresholds/**``
-    takes whichever the trial has).
+    takes whichever the trial has). A tuned trial adds two panels (``/tuning/...``).
     """
     import rerun.blueprint as rrb
 
@@ -523,6 +574,20 @@ def trial_blueprint():
         ),
         rrb.TimeSeriesView(name="tactors and contact", contents=["/tactors/**", "/arm/contact"]),
         rrb.TimeSeriesView(name="Present Position (raw)", contents=["/servos/position"]),
+        *(
+            [
+                rrb.TimeSeriesView(
+                    name="tuned cue: forecast and threshold (load units)",
+                    contents=["/tuning/forecast", "/tuning/threshold"],
+                ),
+                rrb.TimeSeriesView(
+                    name="tuned cue: gamma; signals (1 early, 2 late, 3 yes, 4 no)",
+                    contents=["/tuning/gamma", "/tuning/signal"],
+                ),
+            ]
+            if tuned
+            else []
+        ),
     )
     return rrb.Blueprint(
         rrb.Horizontal(

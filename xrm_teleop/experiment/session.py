@@ -64,14 +64,21 @@ from xrm_teleop.experiment.rig_builder import (
     is_simulated_subject,
     keep_simulated_profile,
 )
+from xrm_teleop.experiment.tuned_task import (
+    make_tuned_policy,
+    recorder_extension,
+    tuned_metadata,
+)
 from xrm_teleop.paper import (
     ALL_TASKS,
     FEEDBACK_PREDICTIVE,
     FEEDBACK_REACTIVE,
+    FEEDBACK_TUNED,
     PAPER_THRESHOLDS,
     TASK_PREDICTIVE,
     TASK_TRAINING,
 )
+from xrm_teleop.predict.horde import horde_path
 from xrm_teleop.predict.learner import Learner
 from xrm_teleop.predict.policies import make_policy, preset_config
 from xrm_teleop.predict.thresholds import (
@@ -80,6 +87,7 @@ from xrm_teleop.predict.thresholds import (
     calibrate_thresholds,
     choose_thresholds,
 )
+from xrm_teleop.predict.tuning import TunedPolicy
 from xrm_teleop.questionnaire import append_answers, not_asked
 from xrm_teleop.sim.loop import (
     FastClock,
@@ -89,7 +97,7 @@ from xrm_teleop.sim.loop import (
     TrialOutcome,
     run_trial,
 )
-from xrm_teleop.subject import shoulder_view
+from xrm_teleop.subject import SimulatedSubject, shoulder_view
 from xrm_teleop.trial_file import read_trial_file, trial_stem
 
 
@@ -549,6 +557,8 @@ class Session:
             self.events.emit("warning", f"{path.name} not saved: the weights are not finite")
             return
         self.guard.write_file(path, learner.npz_bytes(path, **metadata))
+        if learner.horde is not None:  # the tuned task's GVFs at other gammas, beside it
+            self.guard.write_file(horde_path(path), learner.horde.npz_bytes())
 
     def _keep_interrupted_trial(
         self, rig: SessionRig, result: SessionResult, task: TaskSpec, stem: Path
@@ -634,6 +644,9 @@ class Session:
         return choose_thresholds(fixed, explicit, calibration, self.protocol.thresholds == "auto")
 
     def _policy(self, task: TaskSpec, thresholds: Thresholds):
+        if task.feedback == FEEDBACK_TUNED:
+            seed = self._task_seed(task, "tuning")
+            return make_tuned_policy(task, self.protocol, thresholds, self.events, seed)
         cfg = preset_config(
             task.feedback,
             thresholds.of(task.feedback),
@@ -675,7 +688,8 @@ class Session:
                 return None
         meta = self._task_metadata(rig, index, task, thresholds, versions)
         faults = DeviceFaults(meta, self.health)  # devices already down go in at tick 0
-        recorder = self._open_recorder(stem, meta, task, threshold)
+        meta.update(tuned_metadata(rig.policy, task, self.protocol, thresholds))
+        recorder = self._open_recorder(stem, meta, task, threshold, rig.policy)
         rig.recorder = self._recorder = recorder
         self._trial_faults[stem.with_suffix(".parquet")] = faults.count
         event_file.task = task.kind
@@ -746,12 +760,19 @@ class Session:
         meta["controller_deadzone"] = rig.controller.config.deadzone
         if self.reach is not None and task.is_reach:
             meta["reach"] = self.reach.metadata(task)
+        if isinstance(rig.input, SimulatedSubject):  # its tuned-feedback preference (analysis)
+            meta["preferred_lead_s"] = rig.input.params.preferred_lead_s
         meta["input"] = self.options.input_spec
         meta["arm"] = self.options.arm_spec  # --arm
         return meta
 
     def _open_recorder(
-        self, stem: Path, meta: dict[str, Any], task: TaskSpec, threshold: float | None
+        self,
+        stem: Path,
+        meta: dict[str, Any],
+        task: TaskSpec,
+        threshold: float | None,
+        policy=None,
     ) -> TrialRecorder:
         return TrialRecorder(
             stem,
@@ -762,6 +783,7 @@ class Session:
             live=self.options.live,
             min_free_bytes=None,  # checked before the task (_check_space); a full disk waits
             guard=self.guard,
+            **recorder_extension(policy),
         )
 
     def _run_trial(
@@ -796,6 +818,8 @@ class Session:
                 reach.end_task()
             self.events.unsubscribe(faults)
             self._trial_faults[parquet] = faults.count
+            if isinstance(rig.policy, TunedPolicy):  # it stops listening for signals
+                rig.policy.close()
             if self.console is not None:
                 self.console.end_task(task, len(recorder), n_ticks)
 

@@ -82,6 +82,7 @@ def test_ctrl_c_leaves_a_clean_screen_and_a_resume_line_that_runs(tmp_path, term
     assert "EXIT=130" in screen  # 128 + SIGINT (README, "Exit codes")
     assert "INCOMPLETE (kept)" in screen
     assert "time left" not in screen  # no stale live table
+    assert screen.count("01-training.parquet") == 1, screen  # what was kept, said once
     lines = [line for line in screen.splitlines() if line.strip()]
     resume = lines[lines.index(next(x for x in lines if x.startswith("To resume"))) + 1].strip()
     assert "--tasks training,no_feedback" in resume

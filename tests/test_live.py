@@ -186,35 +186,63 @@ def test_live_stream_reaches_the_viewer_while_the_file_is_written(server, tmp_pa
     live = recordings(tap(port, tmp_path / "tap.rrd"))
     (rid,) = [r for r in live if r.endswith("01-predictive")]
     streamed = live[rid]
-    # every tick, the scene, the signed load and the events reached the viewer
-    assert ticks_of(streamed["/arm/joints/shoulder"]) == list(range(120))
-    assert ticks_of(streamed["/servos/load_signed"]) == list(range(120))
+    # every 4th tick (5 Hz), the scene, the signed load and the events reached the viewer
+    assert ticks_of(streamed["/arm/joints/shoulder"]) == list(range(0, 120, 4))
+    assert ticks_of(streamed["/servos/load_signed"]) == list(range(0, 120, 4))
     assert any(e.startswith("/xrm/visual_geometries/") for e in streamed)
     assert "/events" in streamed and "/thresholds/predictive" in streamed
-    # and the file holds the same recording, complete
+    # and the file holds the same recording, every tick of it, complete
     (file_id,) = recordings(tmp_path / "01-predictive.rrd")
     assert file_id == rid
+    (kept,) = recordings(tmp_path / "01-predictive.rrd").values()
+    assert ticks_of(kept["/servos/load_signed"]) == list(range(120))
     _, meta = read_trial_table(tmp_path / "01-predictive.parquet")
     assert meta["complete"] is True and meta["rows"] == 120
 
 
-def test_live_batches_every_quarter_second_not_every_tick(server, tmp_path):
-    batches: list[int] = []
+def test_the_live_view_gets_a_light_stream_every_two_seconds_at_5_hz(server, tmp_path):
+    batches: list[list[int]] = []
     original = RerunTrialLog._send_batch
 
     def counting(self, rec, col, events):
         if rec is not self.rec and col is not None:  # the live stream's, not the file's
-            batches.append(len(col["tick"]))
+            batches.append(list(col["tick"]))
         return original(self, rec, col, events)
 
-    target = LiveTarget(viewer.grpc_url(server.ports[0]), every_s=0.25)
+    target = LiveTarget(viewer.grpc_url(server.ports[0]))
+    assert (target.every_s, target.keep_every) == (2.0, 4)
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(RerunTrialLog, "_send_batch", counting)
         record_trial(tmp_path / "t", target, n=200)
-    # one batch per 0.25 s = 5 ticks (40, plus the rest at the end), never one per tick
-    assert 38 <= len(batches) <= 42
-    assert max(batches) <= 6
-    assert sum(batches) == 200  # together they carry every row exactly once
+    # one batch per 2 s of 40 ticks (5, the last at the end), never one per tick; a
+    # browser rendering in software keeps up with that (tests/test_live_lag.py)
+    assert 5 <= len(batches) <= 7
+    assert max(len(b) for b in batches) <= 10
+    assert [t for b in batches for t in b] == list(range(0, 200, 4))  # each kept row once
+
+
+def test_the_console_hears_when_the_live_view_falls_behind_and_catches_up():
+    said: list[str] = []
+
+    class Sender:  # what the live sender thread has measured
+        lag_s, delivered = 0.0, 0
+
+    log = RerunTrialLog.__new__(RerunTrialLog)  # only the lag bookkeeping, no viewer
+    log.live, log._sender = LiveTarget("rerun+http://127.0.0.1:9/proxy"), Sender()
+    log._warn, log._handed, log._lagging = said.append, [0.0, 2.0, 4.0], False
+    # three batches handed over, none delivered: the oldest has been on its way 5 s, within
+    # every_s (2 s) + LIVE_LAG_WARN_S (5 s)
+    log._say_lag(5.0)
+    assert said == []
+    log._say_lag(8.0)  # 8 s: said once
+    log._say_lag(9.0)
+    assert said == [
+        "live view 8 s behind: the viewer is not keeping up (the recording is complete; watch "
+        "from another machine, or close the viewer)"
+    ]
+    Sender.delivered, Sender.lag_s = 3, 2.5  # all delivered, the last one in 2.5 s
+    log._say_lag(10.0)
+    assert said[1:] == ["live view caught up (2.5 s behind)"]
 
 
 def test_the_live_sender_gets_every_column_the_rrd_shows():

@@ -250,12 +250,12 @@ def start_view(rrd: Path, *extra: str) -> tuple[subprocess.Popen, int, int, str]
         [*CLI, *argv, *extra],
         cwd=REPO,
         env=headless_env(),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
         text=True,
     )
-    try:
-        url = read_until(proc.stderr, "web viewer: http://")[-1].split("web viewer: ")[1].strip()
+    try:  # the URL is the command's result: on stdout
+        url = read_until(proc.stdout, "web viewer: http://")[-1].split("web viewer: ")[1].strip()
     except BaseException:
         proc.kill()
         raise

@@ -138,7 +138,8 @@ def run(args: argparse.Namespace) -> int:
             viewer.start()
             if web_port:
                 run_forwarder(files, args.bind, grpc_port, binary)
-                print(f"web viewer: {web_url(args.bind, web_port, grpc_port)}", file=sys.stderr)
+                # the command's one result, on stdout (for scripts); the rest is commentary
+                print(f"web viewer: {web_url(args.bind, web_port, grpc_port)}", flush=True)
                 print("(Ctrl-C to stop the server)", file=sys.stderr, flush=True)
             code = viewer.wait()
         except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP (xrm_teleop/stops.py)

@@ -47,6 +47,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 from urllib.parse import urlparse
 
 import numpy as np
@@ -62,6 +63,12 @@ APPLICATION_ID = "xrm_teleop"
 # rerun's flush() waits forever by default, also for a file writer that has died (ENOSPC);
 # with a timeout it raises instead, and the recorder carries on without the .rrd.
 FLUSH_TIMEOUT_S = 10.0
+LIVE_FLUSH_TIMEOUT_S = 5.0  # a live batch not at the viewer's server by then: it is behind
+VIEWER_POLL_S = 5.0  # how often a native viewer is asked what it holds
+# The console hears of it when the live view is this much later than its batching makes it,
+# and again once it is back within LIVE_CAUGHT_UP_S.
+LIVE_LAG_WARN_S = 5.0
+LIVE_CAUGHT_UP_S = 1.0
 # Where the review's 3D view looks from and at (m, URDF frame, z up): above and to the right
 # of the subject, as the PyBullet window (sim/gui_view.py), so the arm, all four walls and the
 # floor are in the picture.
@@ -104,12 +111,15 @@ def signed_load(raw: np.ndarray) -> np.ndarray:
 class LiveTarget:
     """A running viewer to stream trials to while they are recorded (picklable, for studies).
 
-    ``url`` is the viewer's gRPC endpoint (``rerun+http://127.0.0.1:PORT/proxy``); rows are
-    sent every ``every_s`` seconds of wall time, so the live view lags by at most that.
+    ``url`` is the viewer's gRPC endpoint (``rerun+http://127.0.0.1:PORT/proxy``). The live view
+    is kept light enough for a viewer rendering in software (a browser on a machine without a
+    GPU fell behind without bound at 20 Hz every 0.25 s): rows go out every ``every_s`` seconds
+    of wall time, every ``keep_every``-th tick of them (5 Hz); the .rrd keeps every tick.
     """
 
     url: str
-    every_s: float = 0.25
+    every_s: float = 2.0
+    keep_every: int = 4
     mode: str = "auto"  # as --live was given (auto, native, web): a resumed session asks the same
 
     def answers(self, timeout_s: float = 0.3) -> bool:
@@ -129,9 +139,10 @@ _JOINT_COLORS = ((230, 90, 60), (60, 150, 230), (90, 190, 90), (200, 140, 40))
 class _Stream:
     """One recording stream and how far into the trial's rows it has been sent."""
 
-    def __init__(self, rec) -> None:
+    def __init__(self, rec, keep_every: int = 1) -> None:
         self.rec = rec
         self.sent = 0
+        self.keep_every = keep_every  # send every keep_every-th tick (1: all)
         self.events: list[Event] = []
 
 
@@ -152,24 +163,65 @@ _SENT_COLUMNS = (
 
 
 class _LiveSender(threading.Thread):
-    """Sends the live batches the tick thread queues, so a batch never lengthens a tick.
+    """Sends the live batches the tick thread queues, so a batch never lengthens a tick, and
+    measures how far behind the viewer is (``lag_s``).
 
+    Each batch is flushed to the viewer's server, so ``lag_s`` is how long the newest batch
+    took from the tick thread to there (``delivered`` counts them). A native viewer also says
+    what it holds (rerun's viewer control API, polled every ``VIEWER_POLL_S``): its newest
+    ``time_s`` against the loop's. A web viewer's server cannot say what the browser has drawn.
     A failure is kept in ``error`` (and nothing more is sent); the tick thread reports it.
     """
 
-    def __init__(self, log: RerunTrialLog, rec) -> None:
+    def __init__(self, log: RerunTrialLog, rec, url: str, clock: Callable[[], float]) -> None:
         super().__init__(name="rerun-live", daemon=True)
-        self.log, self.rec = log, rec
+        self.log, self.rec, self.url, self.clock = log, rec, url, clock
         self.queue: queue.SimpleQueue = queue.SimpleQueue()
         self.error: Exception | None = None
+        self.lag_s = 0.0
+        self.delivered = 0
+        self._client: Any = None  # rerun's ViewerClient; False once the viewer cannot answer
+        self._next_poll_s = 0.0
 
     def run(self) -> None:
         while (item := self.queue.get()) is not None:
-            if self.error is None:
-                try:
-                    self.log._send_batch(self.rec, *item)
-                except Exception as exc:  # reported by the tick thread, never raised there
-                    self.error = exc
+            col, events, handed_s = item
+            if self.error is not None:
+                continue
+            try:
+                self.log._send_batch(self.rec, col, events)
+            except Exception as exc:  # reported by the tick thread, never raised there
+                self.error = exc
+                continue
+            with contextlib.suppress(RuntimeError):  # timed out: the lag says so
+                self.rec.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S)
+            lag = self.clock() - handed_s
+            if col is not None:
+                lag = max(lag, self._viewer_lag(float(col["time_s"][-1]), handed_s))
+            self.lag_s = lag
+            self.delivered += 1
+
+    def _viewer_lag(self, sent_s: float, handed_s: float) -> float:
+        """How far behind the loop the viewer's newest ``time_s`` is (0 if it cannot say)."""
+        now = self.clock()
+        if self._client is False or now < self._next_poll_s:
+            return 0.0
+        self._next_poll_s = now + VIEWER_POLL_S
+        try:
+            from rerun.experimental import ViewerClient
+
+            self._client = self._client or ViewerClient(self.url)
+            state = self._client.get_state()
+        except Exception:  # a web viewer's server (Unimplemented), or no such API: no poll
+            self._client = False
+            return 0.0
+        suffix = ":" + self.log._recording_id
+        for rec in state.recordings:
+            if rec.store_id.endswith(suffix):
+                end = next((t.end for t in rec.timelines if t.name == "time_s"), None)
+                if end is not None:  # ns on a duration timeline
+                    return sent_s - end / 1e9 + (now - handed_s)
+        return 0.0
 
 
 class RerunTrialLog:
@@ -224,6 +276,9 @@ class RerunTrialLog:
         self._live: _Stream | None = None
         self._sender: _LiveSender | None = None
         self._next_live_s = 0.0
+        self._handed: list[float] = []  # when each live batch was handed to the sender
+        self._lagging = False
+        self.live_lag_s = 0.0  # how far behind the live view is, as last measured (s)
         if live is not None:
             self._open_live(live, blueprint)
 
@@ -248,8 +303,8 @@ class RerunTrialLog:
         except Exception as exc:  # the live view must never stop the recording
             self._warn(f"live view off for this trial: {exc}")
             return
-        self._live = _Stream(rec)
-        self._sender = _LiveSender(self, rec)
+        self._live = _Stream(rec, live.keep_every)
+        self._sender = _LiveSender(self, rec, live.url, self._clock)
         self._sender.start()
         self._next_live_s = self._clock()
 
@@ -330,7 +385,26 @@ class RerunTrialLog:
             self._warn(f"live view stopped: {self._sender.error}")
             self._close_live(wait=False)
             return
-        self._sender.queue.put(self._take(live, buffer, copy=True))
+        self._say_lag(now)
+        self._handed.append(now)
+        self._sender.queue.put((*self._take(live, buffer, copy=True), now))
+
+    def _say_lag(self, now: float) -> None:
+        """A warning when the live view falls behind, and a note when it has caught up."""
+        sender = self._sender
+        pending = self._handed[sender.delivered] if len(self._handed) > sender.delivered else now
+        lag = max(sender.lag_s, now - pending)  # a batch still on its way is late already
+        self.live_lag_s = lag
+        slack = self.live.every_s  # a batch's rows are up to every_s old when it goes out
+        if not self._lagging and lag > slack + LIVE_LAG_WARN_S:
+            self._lagging = True
+            self._warn(
+                f"live view {lag:.0f} s behind: the viewer is not keeping up (the recording "
+                "is complete; watch from another machine, or close the viewer)"
+            )
+        elif self._lagging and lag < slack + LIVE_CAUGHT_UP_S:
+            self._lagging = False
+            self._warn(f"live view caught up ({lag:.1f} s behind)")
 
     def _send(self, stream: _Stream, buffer: ColumnBuffer) -> None:
         self._send_batch(stream.rec, *self._take(stream, buffer, copy=False))
@@ -344,7 +418,13 @@ class RerunTrialLog:
         col = None
         if n > a:
             col = {name: buffer.column(name)[a:n] for name in _SENT_COLUMNS}
-            if copy:
+            keep = stream.keep_every
+            if keep > 1:  # the live view's decimation: every keep-th tick, by tick number
+                rows = buffer.column("tick")[a:n] % keep == 0
+                col = {name: values[rows] for name, values in col.items()}
+                if not len(col["tick"]):
+                    col = None
+            elif copy:
                 col = {name: values.copy() for name, values in col.items()}
             stream.sent = n
         events, stream.events = stream.events, []
@@ -416,7 +496,7 @@ class RerunTrialLog:
             self.rec.disconnect()
         finally:
             if self._live is not None and buffer is not None:
-                self._sender.queue.put(self._take(self._live, buffer, copy=True))
+                self._sender.queue.put((*self._take(self._live, buffer, copy=True), self._clock()))
             self._close_live(wait=True)
 
     def _close_live(self, wait: bool) -> None:

@@ -455,7 +455,7 @@ def viewer_grpc_port(viewer: ViewerProcess) -> int:
 
 
 @contextlib.contextmanager
-def live_viewer(mode: str | None, out=None, every_s: float = 0.25) -> Iterator[object]:
+def live_viewer(mode: str | None, out=None) -> Iterator[object]:
     """For ``--live MODE``: a viewer for the whole command, yielding the ``LiveTarget``.
 
     Yields None when ``mode`` is None (no viewer, nothing started). The viewer stops when the
@@ -471,4 +471,4 @@ def live_viewer(mode: str | None, out=None, every_s: float = 0.25) -> Iterator[o
     viewer, where = start_viewer(mode, out=out)
     with viewer:
         print(f"live view: {where} (stops with this command)", file=out, flush=True)
-        yield LiveTarget(grpc_url(viewer_grpc_port(viewer)), every_s=every_s, mode=mode)
+        yield LiveTarget(grpc_url(viewer_grpc_port(viewer)), mode=mode)

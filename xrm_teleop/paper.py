@@ -12,7 +12,7 @@ defaults of ``predict.learner.LearnerConfig``; the 50 ms tick is ``sim.arm.ArmCo
 
 from __future__ import annotations
 
-from typing import Final, Literal, get_args
+from typing import Final, Literal
 
 # ---- task kinds: the four tasks, in the paper's order ---------------------------------------
 TaskKind = Literal["training", "no_feedback", "reactive", "predictive"]
@@ -20,7 +20,7 @@ TASK_TRAINING: Final = "training"
 TASK_NO_FEEDBACK: Final = "no_feedback"
 TASK_REACTIVE: Final = "reactive"
 TASK_PREDICTIVE: Final = "predictive"
-TASKS: tuple[str, ...] = get_args(TaskKind)
+TASKS: tuple[TaskKind, ...] = (TASK_TRAINING, TASK_NO_FEEDBACK, TASK_REACTIVE, TASK_PREDICTIVE)
 
 # ---- feedback policies: what the tactors do, one per task (same order) ----------------------
 PolicyName = Literal["training", "none", "reactive", "predictive"]
@@ -28,8 +28,13 @@ FEEDBACK_TRAINING: Final = "training"  # the "unsafe load" alarm while the subje
 FEEDBACK_NONE: Final = "none"
 FEEDBACK_REACTIVE: Final = "reactive"
 FEEDBACK_PREDICTIVE: Final = "predictive"
-POLICIES: tuple[str, ...] = get_args(PolicyName)
-FEEDBACK_OF_TASK: dict[str, str] = dict(zip(TASKS, POLICIES, strict=True))
+POLICIES: tuple[PolicyName, ...] = (
+    FEEDBACK_TRAINING,
+    FEEDBACK_NONE,
+    FEEDBACK_REACTIVE,
+    FEEDBACK_PREDICTIVE,
+)
+FEEDBACK_OF_TASK: dict[str, PolicyName] = dict(zip(TASKS, POLICIES, strict=True))
 
 # Blindfold and music after training: the subject cannot see or hear the arm.
 BLIND_TASKS: tuple[str, ...] = (TASK_NO_FEEDBACK, TASK_REACTIVE, TASK_PREDICTIVE)
@@ -45,3 +50,26 @@ PAPER_THRESHOLDS: dict[str, float] = {
 }
 # The policies whose rule compares the shoulder load, and the one comparing the prediction.
 LOAD_FEEDBACK: tuple[str, ...] = (FEEDBACK_TRAINING, FEEDBACK_REACTIVE)
+
+# ---- the functional reaching task (issue 22; docs/functional-task.md) -----------------------
+# Not the paper's: the paper's conclusion leaves open whether predictions help "in real-life
+# functional tasks". A reach task moves the fingertip to seeded targets with the whole arm,
+# sighted; the three test kinds differ only in how predictions take part in control.
+TASK_REACH_TRAINING: Final = "reach_training"  # warm-up: fixed switching, learning on
+TASK_REACH: Final = "reach"  # the fixed switching order, no autonomy (today's control)
+TASK_REACH_ADAPTIVE: Final = "reach_adaptive"  # learned predictions reorder the switch list
+TASK_REACH_SHARED: Final = "reach_shared"  # the learned load forecast slows the arm
+REACH_TASKS: tuple[str, ...] = (
+    TASK_REACH_TRAINING,
+    TASK_REACH,
+    TASK_REACH_ADAPTIVE,
+    TASK_REACH_SHARED,
+)
+REACH_TEST_TASKS: tuple[str, ...] = (TASK_REACH, TASK_REACH_ADAPTIVE, TASK_REACH_SHARED)
+# The tasks that come first, in the listed order, whatever the counterbalancing.
+WARMUP_TASKS: tuple[str, ...] = (TASK_TRAINING, TASK_REACH_TRAINING)
+# Every task kind a protocol may list: the paper's four (their order and indices unchanged:
+# seeds derive from them), then the others.
+ALL_TASKS: tuple[str, ...] = (*TASKS, *REACH_TASKS)
+# A reach task's tactors say only which joint became active (the switch cue): no load policy.
+FEEDBACK_OF_TASK.update({task: FEEDBACK_NONE for task in REACH_TASKS})

@@ -30,6 +30,9 @@ rerun entity tree (stage names, as in the loop)::
                                (the raw register, bit 10 = CW, stays in the trial table)
     /learner/prediction, /learner/cumulant, /thresholds/<name>
     /tactors/intensity         one series per tactor
+    /reach/target, /reach/fingertip   a reach task's target on show (from its target_shown
+                               events) and the fingertip pad (forward kinematics of Present
+                               Position), in the 3D view
     /events                    TextLog of every EventLog event
 """
 
@@ -258,11 +261,17 @@ class RerunTrialLog:
         self.active = active_threshold_names(self.thresholds, str(metadata.get("feedback", task)))
         self._recording_id = recording_id
         self._tree = rr.urdf.UrdfTree.from_file_path(arm_urdf)
-        joints = [self._tree.get_joint_by_name(j) for j in JOINTS]
-        if any(j is None for j in joints):
+        found = [self._tree.get_joint_by_name(j) for j in JOINTS]
+        joints = [j for j in found if j is not None]
+        if len(joints) != len(JOINTS):
             raise DataError(f"{arm_urdf}: expected joints {list(JOINTS)}")
         self._joints = joints
         self._static = (arm_urdf, box_urdf, metadata)
+        self._reach = "reach" in metadata  # a reach task: draw its targets and the fingertip
+        if self._reach:
+            from xrm_teleop.reach.geometry import arm_geometry
+
+            self._geom = arm_geometry(urdf_dir)
         blueprint = trial_blueprint()
         rec = self._new_stream()
         rec.save(path, default_blueprint=blueprint)
@@ -330,15 +339,15 @@ class RerunTrialLog:
             "/servos/position": rr.SeriesLines(names=list(JOINTS), colors=colors),
             "/servos/load_signed": rr.SeriesLines(names=names, colors=colors),
             "/tactors/intensity": rr.SeriesLines(
-                names=list(TACTORS), colors=colors, interpolation_mode=[step] * len(TACTORS)
+                names=list(TACTORS), colors=colors, interpolation_mode=step
             ),
             "/learner/prediction": rr.SeriesLines(names=["prediction p_t"], widths=2.0),
             "/learner/cumulant": rr.SeriesLines(names=["shoulder load |raw| (tau)"]),
             "/controller/active_joint": rr.SeriesLines(
-                names=["active joint (0=shoulder)"], interpolation_mode=[step]
+                names=["active joint (0=shoulder)"], interpolation_mode=step
             ),
             "/arm/contact": rr.SeriesLines(
-                names=["contact (ground truth)"], interpolation_mode=[step]
+                names=["contact (ground truth)"], interpolation_mode=step
             ),
         }
         for name in self.thresholds:
@@ -374,28 +383,27 @@ class RerunTrialLog:
         The tick thread only copies the new rows (tens of µs); the live sender thread turns
         them into rerun columns (a few ms per batch) while the loop sleeps to its next tick.
         """
-        live = self._live
-        if live is None:
+        live, sender, target = self._live, self._sender, self.live
+        if live is None or sender is None or target is None:
             return
         now = self._clock()
         if now < self._next_live_s:
             return
-        self._next_live_s = now + self.live.every_s
-        if self._sender.error is not None:  # the live view must never stop the recording
-            self._warn(f"live view stopped: {self._sender.error}")
+        self._next_live_s = now + target.every_s
+        if sender.error is not None:  # the live view must never stop the recording
+            self._warn(f"live view stopped: {sender.error}")
             self._close_live(wait=False)
             return
-        self._say_lag(now)
+        self._say_lag(sender, target, now)
         self._handed.append(now)
-        self._sender.queue.put((*self._take(live, buffer, copy=True), now))
+        sender.queue.put((*self._take(live, buffer, copy=True), now))
 
-    def _say_lag(self, now: float) -> None:
+    def _say_lag(self, sender: _LiveSender, target: LiveTarget, now: float) -> None:
         """A warning when the live view falls behind, and a note when it has caught up."""
-        sender = self._sender
         pending = self._handed[sender.delivered] if len(self._handed) > sender.delivered else now
         lag = max(sender.lag_s, now - pending)  # a batch still on its way is late already
         self.live_lag_s = lag
-        slack = self.live.every_s  # a batch's rows are up to every_s old when it goes out
+        slack = target.every_s  # a batch's rows are up to every_s old when it goes out
         if not self._lagging and lag > slack + LIVE_LAG_WARN_S:
             self._lagging = True
             self._warn(
@@ -459,9 +467,10 @@ class RerunTrialLog:
             for name, joint in zip(JOINTS, self._joints):
                 # Present Position, not the physics angle: the view then matches a real rig
                 q = (col[f"{name}_position"].astype(np.float64) - 512.0) * RAD_PER_UNIT
-                rec.send_columns(
-                    f"/arm/joints/{name}", index, joint.compute_transform_columns(q, clamp=False)
-                )
+                transforms = joint.compute_transform_columns(q.tolist(), clamp=False)
+                rec.send_columns(f"/arm/joints/{name}", index, transforms)
+            if self._reach:
+                self._send_fingertip(rec, index, col)
             if self.thresholds:
                 # two points per batch draw the (constant) threshold as a line
                 ends = [0, len(ticks) - 1]
@@ -473,6 +482,8 @@ class RerunTrialLog:
                     rec.send_columns(
                         f"/thresholds/{name}", ends_index, rr.Scalars.columns(scalars=[value] * 2)
                     )
+        if events and self._reach:
+            self._send_targets(rec, events)
         if events:
             rec.send_columns(
                 "/events",
@@ -486,6 +497,42 @@ class RerunTrialLog:
                 ),
             )
 
+    def _send_fingertip(self, rec, index, col: dict[str, np.ndarray]) -> None:
+        from xrm_teleop.reach.geometry import tips
+
+        rr = self._rr
+        centre = np.array([496.0, 512.0, 512.0, 512.0])
+        positions = np.column_stack([col[f"{j}_position"].astype(np.float64) for j in JOINTS])
+        pads = tips((positions - centre) * RAD_PER_UNIT, self._geom)
+        g = self._geom
+        c, s = np.cos(g.box_yaw), np.sin(g.box_yaw)
+        xyz = np.column_stack(
+            (c * pads[:, 0] - s * pads[:, 1], s * pads[:, 0] + c * pads[:, 1],
+             np.full(len(pads), g.height))
+        )  # fmt: skip
+        rec.send_columns(
+            "/reach/fingertip",
+            index,
+            rr.Points3D.columns(positions=xyz).partition([1] * len(xyz)),
+        )
+
+    def _send_targets(self, rec, events: list[Event]) -> None:
+        rr = self._rr
+        for e in events:
+            if e.kind != "target_shown":
+                continue
+            rec.set_time("tick", sequence=max(e.tick, 0))
+            rec.set_time("time_s", duration=max(e.time_s, 0.0))
+            rec.log(
+                "/reach/target",
+                rr.Points3D(
+                    [e.data["world"]],
+                    radii=[e.data.get("tolerance_m", 0.02)],
+                    colors=[(30, 190, 50)],
+                    labels=[f"target {e.data.get('index', 0) + 1}"],
+                ),
+            )
+
     def close(self, buffer: ColumnBuffer | None = None) -> None:
         """Flush and detach the file sink (writes the .rrd footer); end the live stream.
 
@@ -495,15 +542,15 @@ class RerunTrialLog:
             self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
             self.rec.disconnect()
         finally:
-            if self._live is not None and buffer is not None:
+            if self._live is not None and self._sender is not None and buffer is not None:
                 self._sender.queue.put((*self._take(self._live, buffer, copy=True), self._clock()))
             self._close_live(wait=True)
 
     def _close_live(self, wait: bool) -> None:
         live, self._live = self._live, None
-        if live is None:
-            return
         sender = self._sender
+        if live is None or sender is None:
+            return
         sender.queue.put(None)  # after the batches already queued
         sender.join(timeout=5.0 if wait else 0.0)
         if wait and sender.error is not None:
@@ -537,6 +584,7 @@ def trial_blueprint():
             "/workspace/**",
             "/tf_roots/**",
             "/arm/joints/**",
+            "/reach/**",
             "- /xrm/collision_geometries/**",
             "- /workspace/collision_geometries/**",
         ],

@@ -44,6 +44,7 @@ from xrm_teleop import stops
 from xrm_teleop.devices.terminal_keys import TerminalKeys, terminal_keys
 from xrm_teleop.events import WARNING_KINDS, Event
 from xrm_teleop.paper import FEEDBACK_NONE, FEEDBACK_PREDICTIVE, LOAD_FEEDBACK, PAPER_THRESHOLDS
+from xrm_teleop.predict.thresholds import Thresholds
 from xrm_teleop.questionnaire import ITEMS, WorkloadAnswers, parse_score
 from xrm_teleop.signals import JOINTS, TACTORS
 
@@ -137,11 +138,11 @@ def device_status(event: Event) -> str | None:
     return None
 
 
-def describe_threshold(thresholds: Any, policy: str) -> str:
+def describe_threshold(thresholds: Thresholds | None, policy: str) -> str:
     """The threshold ``policy`` uses and where it came from, e.g. "187 (calibrated from this
     subject's training noise; paper 420)"."""
     value = thresholds.of(policy) if thresholds is not None else None
-    if value is None:
+    if thresholds is None or value is None:
         return "none (no tactor feedback in this task)"
     paper = PAPER_THRESHOLDS.get(policy)
     cal = thresholds.calibration
@@ -251,7 +252,7 @@ class ExperimenterConsole:
         index: int,
         threshold: float | None,
         n_ticks: int,
-        thresholds: Any = None,
+        thresholds: Thresholds | None = None,
     ) -> None:
         """Show the task; ``n_ticks`` is the trial's length as the session runs it;
         ``thresholds`` (predict.thresholds.Thresholds) says where each value came from."""
@@ -322,7 +323,7 @@ class ExperimenterConsole:
         if self.session.input_device.kind != "keyboard":
             return STICK_KEYS
         help_line = getattr(getattr(rig, "input", None), "key_help", None)
-        if help_line is None:
+        if rig is None or help_line is None:
             return KEYBOARD_KEYS
         return help_line(rig.controller.config.max_speed_rad_s)
 
@@ -364,7 +365,7 @@ class ExperimenterConsole:
     def _draw(self) -> None:
         if not self.console.is_terminal:
             return  # a file gets the last table once, at the end of the task
-        size = tuple(self.console.size)
+        size = (self.console.size.width, self.console.size.height)
         if self._live is not None and size != self._size:
             self._redraw_all()
         self._size = size
@@ -388,8 +389,9 @@ class ExperimenterConsole:
         """The terminal changed size: its reflowed lines would leave a ghost of the old table
         above the new one, so the screen is cleared and the task's header printed again."""
         live, self._live = self._live, None
-        with contextlib.suppress(Exception):
-            live.__exit__(None, None, None)
+        if live is not None:
+            with contextlib.suppress(Exception):
+                live.__exit__(None, None, None)
         self.console.file.write("\x1b[H\x1b[2J")  # home, clear the screen (not the scrollback)
         self.console.file.flush()
         self._print_header()

@@ -254,7 +254,9 @@ def _open_tactors(
         if silent:
             tactors.close()
             raise no_default_tactor(
-                f"SDL's audio driver here is {silent[0].driver!r}, which makes no sound", order
+                f"SDL's audio driver here is {getattr(silent[0], 'driver', '?')!r}, which makes "
+                "no sound",
+                order,
             )
     return tactors
 

@@ -138,8 +138,8 @@ def _input_classes():
     return {
         GamepadInput: True,
         Di149Input: True,
-        KeyboardWindowInput: False,
-        KeyboardTerminalInput: False,
+        KeyboardWindowInput: True,  # exact key values: nothing to remove, speed exact
+        KeyboardTerminalInput: True,
         RecordedInput: False,
     }
 
@@ -156,8 +156,8 @@ def test_every_input_class_declares_whether_it_applies_a_deadzone():
         ("gamepad", True),
         ("gamepad-dz0", False),
         ("di149", True),
-        ("keyboard-window", False),
-        ("keyboard-terminal", False),
+        ("keyboard-window", True),
+        ("keyboard-terminal", True),
         ("recorded", False),
     ],
 )

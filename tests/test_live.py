@@ -228,20 +228,20 @@ def test_the_console_hears_when_the_live_view_falls_behind_and_catches_up():
         lag_s, delivered = 0.0, 0
 
     log = RerunTrialLog.__new__(RerunTrialLog)  # only the lag bookkeeping, no viewer
-    log.live, log._sender = LiveTarget("rerun+http://127.0.0.1:9/proxy"), Sender()
+    target, sender = LiveTarget("rerun+http://127.0.0.1:9/proxy"), Sender()
     log._warn, log._handed, log._lagging = said.append, [0.0, 2.0, 4.0], False
     # three batches handed over, none delivered: the oldest has been on its way 5 s, within
     # every_s (2 s) + LIVE_LAG_WARN_S (5 s)
-    log._say_lag(5.0)
+    log._say_lag(sender, target, 5.0)
     assert said == []
-    log._say_lag(8.0)  # 8 s: said once
-    log._say_lag(9.0)
+    log._say_lag(sender, target, 8.0)  # 8 s: said once
+    log._say_lag(sender, target, 9.0)
     assert said == [
         "live view 8 s behind: the viewer is not keeping up (the recording is complete; watch "
         "from another machine, or close the viewer)"
     ]
     Sender.delivered, Sender.lag_s = 3, 2.5  # all delivered, the last one in 2.5 s
-    log._say_lag(10.0)
+    log._say_lag(sender, target, 10.0)
     assert said[1:] == ["live view caught up (2.5 s behind)"]
 
 

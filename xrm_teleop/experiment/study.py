@@ -284,7 +284,8 @@ def fresh_out_dir(out: Path | None, stem: str = "study") -> Path:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"--out {out}: cannot create it ({exc.strerror or exc})") from None
-    return out
+    # absolute: Dask workers write the sessions from their own working folder
+    return out.absolute()
 
 
 def study_jobs(

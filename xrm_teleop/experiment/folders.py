@@ -15,8 +15,8 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import os
 import platform
-import re
 import shutil
 import tempfile
 from datetime import UTC, datetime
@@ -26,23 +26,18 @@ from typing import Any
 import numpy as np
 
 from xrm_teleop import __version__
+from xrm_teleop.config import SAFE_NAME, check_name
 from xrm_teleop.durable import AppendFile, DiskGuard, atomic_write
 from xrm_teleop.errors import ConfigError, DataError
 from xrm_teleop.events import Event
 
-# fullmatch, not match with "$": "$" also matches before a final newline ("S01\n")
-SUBJECT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+SUBJECT_ID = SAFE_NAME
 # Refuse to record below this: a 5-minute trial takes a few MB, a 4-hour one ~150 MB.
 MIN_FREE_BYTES = 200 * 1024 * 1024
 
 
 def check_subject_id(subject_id: str) -> str:
-    if not isinstance(subject_id, str) or not SUBJECT_ID.fullmatch(subject_id):
-        raise ConfigError(
-            f"subject ID {subject_id!r} is not allowed: use 1-64 letters, digits, '-' or '_', "
-            "starting with a letter or digit (a pseudonym such as S01, never a name)"
-        )
-    return subject_id
+    return check_name(subject_id, "subject ID")
 
 
 def check_subject_case(subjects_dir: Path, subject_id: str) -> None:
@@ -60,11 +55,31 @@ def check_subject_case(subjects_dir: Path, subject_id: str) -> None:
             )
 
 
-def check_writable(folder: Path, need_bytes: int | None = None) -> None:
+def nearest_existing(folder: Path) -> Path:
+    """``folder`` if it exists, else its nearest ancestor that does."""
+    folder = Path(folder).absolute()
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return folder
+
+
+def check_writable(folder: Path, need_bytes: int | None = None, *, create: bool = True) -> None:
     """Refuse (DataError) when ``folder`` cannot be created or written, or has less than
-    ``need_bytes`` free (default ``MIN_FREE_BYTES``, read when called)."""
+    ``need_bytes`` free (default ``MIN_FREE_BYTES``, read when called).
+
+    ``create=False`` leaves a folder that does not exist yet uncreated and checks the folder
+    it would be made in instead, so a command refused later (a bad option, a device that
+    does not open) leaves nothing behind."""
     if need_bytes is None:
         need_bytes = MIN_FREE_BYTES
+    if not create and not Path(folder).exists():
+        parent = nearest_existing(folder)
+        if not parent.is_dir():
+            raise DataError(
+                f"cannot create the recording folder {folder}: {parent} is not a folder; "
+                "choose a writable data folder (--subjects-dir)"
+            )
+        folder = parent
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -72,6 +87,10 @@ def check_writable(folder: Path, need_bytes: int | None = None) -> None:
             f"cannot create the recording folder {folder} ({exc.strerror or exc}); "
             "choose a writable data folder (--subjects-dir)"
         ) from None
+    if not folder.is_dir():
+        raise DataError(
+            f"the recording folder {folder} is not a folder; choose a data folder (--subjects-dir)"
+        )
     try:
         # A real write: os.access() lies for root and on some network mounts. Unique names,
         # as study workers share folders.
@@ -88,6 +107,47 @@ def check_writable(folder: Path, need_bytes: int | None = None) -> None:
             f"only {free / 1e6:.1f} MB free in {folder}; recording needs at least "
             f"{need_bytes / 1e6:.0f} MB: free some space or record elsewhere (--subjects-dir)"
         )
+
+
+# Written (O_EXCL) into every output folder a run takes: a second run on the same --out, even
+# one started in the same instant, finds it there and is refused.
+RUN_CLAIM = ".xrm-teleop-run"
+
+
+def claim_out_dir(out: Path, option: str = "--out") -> Path:
+    """Take ``out`` (new, or an existing empty folder) for this run alone, or ConfigError.
+
+    The check and the claim are one atomic step (an O_EXCL claim file inside it), so two runs
+    given one ``--out`` can never both write there: the second is refused, nothing made."""
+    out = Path(out)
+    if os.path.lexists(out) and not out.is_dir():
+        raise ConfigError(f"{option} {out}: is a file, not a folder; give a folder for the run")
+    if out.is_dir() and any(p.name != RUN_CLAIM for p in out.iterdir()):
+        raise ConfigError(
+            f"{option} {out}: already holds an earlier run; nothing there is reused or "
+            "overwritten: give a new folder (or move that one away)"
+        )
+    made = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{option} {out}: cannot create it ({exc.strerror or exc})") from None
+    claim = out / RUN_CLAIM
+    try:
+        fd = os.open(claim, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:
+        raise ConfigError(
+            f"{option} {out}: another run has taken it (its {RUN_CLAIM} is there); give a new "
+            "folder"
+        ) from None
+    except OSError as exc:
+        if made:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise ConfigError(f"{option} {out}: cannot write in it ({exc.strerror or exc})") from None
+    with os.fdopen(fd, "w") as fh:
+        fh.write(json.dumps({"pid": os.getpid(), "utc": datetime.now(UTC).isoformat()}) + "\n")
+    return out
 
 
 def new_session_dir(subject_dir: Path, now: datetime | None = None) -> Path:

@@ -42,7 +42,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
-from xrm_teleop.config import check
+from xrm_teleop.config import check, check_limits
 from xrm_teleop.devices.inputs import config_option, lost_sample
 from xrm_teleop.devices.terminal_keys import (
     ARROWS,
@@ -81,9 +81,7 @@ class KeyboardConfig:
 
     def validate(self) -> None:
         check(all(n > 0 for n in self.window_size), "window_size", "must be positive")
-        check(0.0 < self.speed <= 1.0, "speed", "must be in (0, 1] (a fraction of full stick)")
-        check(0.0 < self.tap_s <= 1.0, "tap_s", "must be in (0, 1] s")
-        check(0.02 <= self.repeat_hold_s <= 1.0, "repeat_hold_s", "must be in [0.02, 1] s")
+        check_limits(self)  # every number within its range (xrm_teleop/limits.py)
 
 
 def key_help(config: KeyboardConfig, max_speed_rad_s: float) -> str:

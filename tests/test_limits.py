@@ -132,7 +132,7 @@ RIG_ATTACKS = {  # issue #20 item 5, as written: each once accepted
     "[sleeve]\nhello_timeout_s = 1e9\n": r"sleeve\.hello_timeout_s: .* <= 30 s",
     "[arm]\nreset_timeout_s = 1e12\n": r"arm\.reset_timeout_s: .* <= 60 s",
     "[arm]\nlost_after_ticks = 1000000\n": r"arm\.lost_after_ticks: 1000000 .* <= 20 ticks",
-    "[keyboard]\nfirst_hold_s = 600\n": r"keyboard\.first_hold_s: .* <= 2 s",
+    "[keyboard]\ntap_s = 600\n": r"keyboard\.tap_s: .* <= 1 s",
     "[rumble]\nduration_ms = 3600000\n": r"rumble\.duration_ms: .* <= 2000 ms",
     "[arm.wrist]\nid = 9999\n": r"arm\.wrist\.id",
 }

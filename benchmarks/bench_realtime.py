@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import select
 import shutil
 import subprocess
 import time
@@ -24,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-from xrm_teleop.errors import DeviceError
 from xrm_teleop.sim.arm import Arm, ArmConfig
 from xrm_teleop.sim.gui_view import check_gui_display
 from xrm_teleop.sim.loop import RealTimeClock, make_rig, run_trial
@@ -85,33 +85,36 @@ VIEW_LATE_TARGET_PCT = 1.0
 
 @contextlib.contextmanager
 def a_display() -> Iterator[str | None]:
-    """DISPLAY as it is, or an Xvfb of our own for the block; None if there is neither."""
+    """DISPLAY as it is, or an Xvfb of our own for the block; None if there is neither.
+
+    ``-displayfd``: the server picks a free display number and says which (picking one by a
+    free /tmp/.X11-unix socket races other runs on the same machine)."""
     if os.environ.get("DISPLAY"):
         yield os.environ["DISPLAY"]
         return
     if shutil.which("Xvfb") is None:
         yield None
         return
-    number = next(n for n in range(150, 250) if not Path(f"/tmp/.X11-unix/X{n}").exists())
+    read_end, write_end = os.pipe()
     proc = subprocess.Popen(
-        ["Xvfb", f":{number}", "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
+        ["Xvfb", "-displayfd", str(write_end), "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
+        pass_fds=(write_end,),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
+    os.close(write_end)
     try:
+        ready, _, _ = select.select([read_end], [], [], 30.0)
+        number = os.read(read_end, 64).decode().strip() if ready else ""
+        if not number:
+            yield None
+            return
         os.environ["DISPLAY"] = f":{number}"
-        deadline = time.monotonic() + 20
-        while True:  # until the server takes connections, not just made its socket
-            try:
-                check_gui_display()
-                break
-            except DeviceError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.2)
+        check_gui_display()
         yield f":{number}"
     finally:
         os.environ.pop("DISPLAY", None)
+        os.close(read_end)
         proc.terminate()
         proc.wait(10)
 

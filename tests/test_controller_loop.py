@@ -104,3 +104,35 @@ def test_abort_stops_and_is_incomplete():
     )
     assert out.ticks == 10
     assert not out.complete
+
+
+def test_a_pause_turns_the_tactors_off_until_the_next_tick():
+    from xrm_teleop.signals import Cue
+
+    class Buzz:  # a policy that keeps the shoulder tactor on
+        def step(self, readings, pred, command):
+            return Cue((1.0, 0.0, 0.0, 0.0))
+
+    class Felt:
+        def __init__(self):
+            self.cues = []
+
+        def render(self, cue):
+            self.cues.append(cue.intensity[0])
+
+        def close(self):
+            pass
+
+    felt = Felt()
+    rig = make_rig(ScriptedInput(lambda t: (0.0, 0.0)), policy=Buzz(), tactors=felt)
+    control = TrialControl()
+    polls = iter(range(1000))
+
+    def poll():
+        n = next(polls)
+        control.paused = 3 <= n < 6  # paused for three polls after tick 2
+
+    control.poll = poll
+    run_trial(rig, 6, control=control)
+    # on for ticks 0-2, off once when the pause begins (not once per poll), on again after
+    assert felt.cues == [1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 1.0, 0.0]  # the last: off at the end

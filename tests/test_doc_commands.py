@@ -11,6 +11,7 @@ docs/*.md that holds an ``xrm-teleop`` line.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -21,6 +22,7 @@ import sys
 import time
 from pathlib import Path
 
+import display_helpers
 import pytest
 from doc_commands import LOOK, NOT_HERE, ROOT, blocks
 
@@ -35,9 +37,15 @@ def test_the_docs_hold_commands_to_check():
 
 
 @pytest.mark.parametrize("block", BLOCKS, ids=lambda b: b.name)
-def test_each_documented_command_is_a_command_line_the_parser_takes(block):
+def test_each_documented_command_is_a_command_line_the_parser_takes(block, tmp_path, monkeypatch):
     from xrm_teleop.cli import build_parser
 
+    # the files a block names are made by its earlier lines (or by the person): here, present
+    monkeypatch.chdir(tmp_path)
+    for argv in block.commands():
+        for word in argv:
+            if word.endswith(".toml") and "/" not in word:
+                (tmp_path / word).write_text("")
     for argv in block.commands():
         args = argv[1:]
         parser = build_parser(args[0])
@@ -102,7 +110,7 @@ def lab(tmp_path_factory):
     socket = Path("/tmp") / f"xrm-doc-{os.getpid()}"
     tmux = Tmux(socket)
     env = {"SDL_AUDIODRIVER": "dummy", "SDL_VIDEODRIVER": "dummy", "PYTHONPATH": str(ROOT)}
-    xvfb = None
+    stack = contextlib.ExitStack()
     try:
         tmux.start("emu", python("di149-emulator", "--pattern", "keys", "--period", "1.2"), env)
         di149 = tmux.wait_for("emu", r"use --input di149:(\S+)").group(1)
@@ -110,18 +118,7 @@ def lab(tmp_path_factory):
         sleeve = tmux.wait_for("sleeve", r"--tactors sleeve:(\S+)").group(1)
         tmux.start("bus", python("bus-emulator"), env)
         bus = tmux.wait_for("bus", r"(/dev/pts/\d+)").group(1)
-        display = None
-        if shutil.which("Xvfb"):
-            number = next(n for n in range(160, 260) if not Path(f"/tmp/.X11-unix/X{n}").exists())
-            xvfb = subprocess.Popen(
-                ["Xvfb", f":{number}", "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-            )
-            deadline = time.monotonic() + 20
-            while not Path(f"/tmp/.X11-unix/X{number}").exists() and time.monotonic() < deadline:
-                time.sleep(0.1)
-            display = f":{number}"
+        display = stack.enter_context(display_helpers.xvfb())
         yield {
             "tmux": tmux,
             "base": base,
@@ -131,9 +128,7 @@ def lab(tmp_path_factory):
     finally:
         subprocess.run(["tmux", "-S", str(socket), "kill-server"], capture_output=True)
         socket.unlink(missing_ok=True)
-        if xvfb is not None:
-            xvfb.terminate()
-            xvfb.wait(10)
+        stack.close()
 
 
 @pytest.fixture(scope="module")

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import logging
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
+import display_helpers
 import pytest
 
 from xrm_teleop.errors import DeviceError
@@ -77,28 +76,10 @@ CHILD = textwrap.dedent(
 
 @pytest.fixture(scope="module")
 def xvfb():
-    if shutil.which("Xvfb") is None:
-        pytest.skip("Xvfb is not installed")
-    for number in range(140, 160):
-        if not Path(f"/tmp/.X11-unix/X{number}").exists():
-            break
-    display = f":{number}"
-    proc = subprocess.Popen(
-        ["Xvfb", display, "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 20
-    while not Path(f"/tmp/.X11-unix/X{number}").exists():
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            pytest.skip("Xvfb did not start")
-        time.sleep(0.1)
-    try:
+    with display_helpers.xvfb() as display:
+        if display is None:
+            pytest.skip("Xvfb is not installed or did not start")
         yield display
-    finally:
-        proc.terminate()
-        proc.wait(10)
 
 
 def test_the_window_is_quiet_and_framed_on_the_arm(xvfb):

@@ -138,6 +138,12 @@ def device_status(event: Event) -> str | None:
     return None
 
 
+def is_down(state: str) -> bool:
+    """A device state that means cues or the stick are not getting through (shown red):
+    the lost/failed events' own words, and the devices' states ("lost", "failing")."""
+    return state.lower().startswith(("lost", "failed", "failing"))
+
+
 def describe_threshold(thresholds: Thresholds | None, policy: str) -> str:
     """The threshold ``policy`` uses and where it came from, e.g. "187 (calibrated from this
     subject's training noise; paper 420)"."""
@@ -338,7 +344,7 @@ class ExperimenterConsole:
         if not self.interactive:
             return True
         for name, state in sorted(self.devices.items()):
-            if state.startswith(("LOST", "FAILED")):  # the trial would be flagged
+            if is_down(state):  # the trial would be flagged
                 self._print(f"[bold red]{name} {state}[/]: fix it before starting this task")
             else:
                 self._print(f"{name}: {state}", markup=False)
@@ -424,7 +430,7 @@ class ExperimenterConsole:
         faults = [
             f"{name}: {state}"
             for name, state in self.devices.items()
-            if state.startswith(("LOST", "FAILED"))
+            if is_down(state)
         ]
         line = f"task {task.kind}: {ticks} of {n_ticks} ticks, {status}"
         self._print(line + (f"; {'; '.join(faults)}" if faults else ""), markup=False)
@@ -632,7 +638,7 @@ class ExperimenterConsole:
             "input", Text("ok") if r.sample.ok else Text(f"LOST: {r.sample.detail}", style="red")
         )
         for name, state in sorted(self.devices.items()):
-            bad = state.startswith(("LOST", "FAILED"))
+            bad = is_down(state)
             table.add_row(name, Text(state, style="red" if bad else ""))
         for row in self.rows:
             extra = row(self, r)

@@ -7,8 +7,10 @@ A trial can also be streamed live to a running viewer (``LiveTarget``, ``session
 The live stream is a second recording stream with the same application and recording id,
 sending to the viewer's gRPC server only, rather than a second sink on the file's stream:
 
-- the .rrd is the same with or without ``--live`` (same 5 s batches, same chunks), while the
-  live view gets small batches every ``LiveTarget.every_s`` and lags by no more than that;
+- the .rrd is the same with or without ``--live`` (same 5 s batches, same chunks, every tick),
+  while the live view gets a lighter stream (``LiveTarget``: every 4th tick, a batch every 2 s)
+  that a viewer rendering in software keeps up with; the sender thread measures how far behind
+  the viewer is and the console hears of it (``_say_lag``);
 - the file's ``flush`` (crash safety, every few seconds) never waits on the network: a
   stream that tees to a gRPC sink flushes both, and a viewer that went away stalls it;
 - the tick thread only copies the new rows; a thread of the live stream's own builds the

@@ -185,7 +185,7 @@ class GuiMirror:
     def _log_tail(self) -> str:
         self._log.seek(0)
         text = self._log.read().decode(errors="replace")
-        lines = [x.strip() for x in text.splitlines() if x.strip() and "build time" not in x]
+        lines = [x.strip() for x in text.splitlines() if x.strip()]
         return " | ".join(lines[-3:])
 
     def show(self, q: tuple[float, ...]) -> None:

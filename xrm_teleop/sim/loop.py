@@ -264,7 +264,10 @@ def run_trial(
             if control.abort:
                 break
             if control.paused:
-                # no ticks while paused: the arm holds, the table's time does not advance
+                # no ticks while paused: the arm holds, the table's time does not advance, and
+                # the tactors are off (the next tick after the pause sets them again)
+                if not was_paused:
+                    rig.tactors.render(Cue())
                 time.sleep(min(period, 0.05))
                 was_paused = True
                 continue

@@ -216,7 +216,8 @@ def test_the_resume_line_is_one_pasteable_command_with_every_option(tmp_path, mo
 # the round trip (test_the_resume_line_round_trips_every_option).
 NOT_CARRIED = {
     "help": "not an option of the session",
-    "live": "a viewer for this command, ended with it; a resume starts none unasked",
+    # carried as --live MODE (tests/test_console.py); the target is the command's own viewer
+    "live": "a viewer for this command, made by it: not a parsed option of the session",
     "check": "a dry run of the arm, not a session",
 }
 # What a resume changes on purpose: the tasks left, the weights trained so far. What no

@@ -31,7 +31,7 @@ class Terminal:
         prefix = "env -u COLUMNS -u LINES " + " ".join(
             f"{k}={shlex.quote(v)}" for k, v in settings.items()
         )
-        subprocess.run(
+        self._run(
             [
                 "tmux",
                 "new-session",
@@ -43,10 +43,18 @@ class Terminal:
                 "-y",
                 str(height),
                 f"{prefix} {command}; echo EXIT=$?; sleep 600",
-            ],
-            check=True,
-            cwd=ROOT,
+            ]
         )
+
+    @staticmethod
+    def _run(argv: list[str]) -> None:
+        """tmux, once more if the shared server was just starting or going (busy machines)."""
+        for attempt in range(3):
+            done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True)
+            if done.returncode == 0:
+                return
+            time.sleep(0.5 * (attempt + 1))
+        raise AssertionError(f"{shlex.join(argv[:4])}: {done.stderr.strip()}")
 
     def keys(self, *keys: str) -> None:
         subprocess.run(["tmux", "send-keys", "-t", self.name, *keys], check=True)

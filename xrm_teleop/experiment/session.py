@@ -957,8 +957,11 @@ class Session:
             "--seed",
             str(o.seed),
         ]
-        tactors = self.tactors.spec if self.tactors is not None else o.tactor_spec
-        if tactors is not None:  # as run, so a default that worked is kept
+        # as run, so a default that worked is kept (a default of none is the default again)
+        chosen = self.tactors
+        tactors = chosen.spec if chosen is not None else o.tactor_spec
+        default_none = chosen is not None and chosen.default and tactors == "none"
+        if tactors is not None and not default_none:
             args += ["--tactors", tactors]
         if o.protocol_path:
             args += ["--protocol", protocol_argument(o.protocol_path)]

@@ -159,8 +159,8 @@ def _input_classes():
         SimulatedSubject: False,
         GamepadInput: True,
         Di149Input: True,
-        KeyboardWindowInput: False,
-        KeyboardTerminalInput: False,
+        KeyboardWindowInput: True,  # exact key values: nothing to remove, speed exact
+        KeyboardTerminalInput: True,
         RecordedInput: False,
     }
 
@@ -177,8 +177,8 @@ def test_every_input_class_declares_whether_it_applies_a_deadzone():
         ("gamepad", True),
         ("gamepad-dz0", False),
         ("di149", True),
-        ("keyboard-window", False),
-        ("keyboard-terminal", False),
+        ("keyboard-window", True),
+        ("keyboard-terminal", True),
         ("recorded", False),
         ("sim", False),
     ],

@@ -117,10 +117,11 @@ LIMITS: dict[str, dict[str, Limit]] = {
     },
     "KeyboardConfig": {
         "window_size": _l(1, 8192, "px", "a window on any screen"),
-        "repeat_hold_s": _pos(
-            1.0, "s", "the stick stays deflected this long after the last key repeat"
+        "speed": _l(0, 1, "of full stick", "an arrow's deflection", lo_open=True),
+        "tap_s": _pos(1.0, "s", "one tap's nudge, in loop time; longer is a hold, not a tap"),
+        "repeat_hold_s": _l(
+            0.02, 1.0, "s", "a held key counts as let go this long after its last repeat"
         ),
-        "first_hold_s": _pos(2.0, "s", "the stick stays deflected this long after a key press"),
     },
     "SleeveConfig": {
         "baudrate": _SERIAL_BAUD,

@@ -48,8 +48,9 @@ def add_arguments(parser) -> None:
         "--tactors",
         dest="tactor_spec",
         type=tactor_spec,
-        default="none",
-        help="comma list of audio, rumble, sleeve[:PORT], none",
+        default=None,
+        help="comma list of audio, rumble, sleeve[:PORT], none (default: audio when a person "
+        "does tasks that give feedback, refused if no sound device answers; none otherwise)",
     )
     parser.add_argument(
         "--protocol",
@@ -155,11 +156,13 @@ def _run(args, live) -> int:
     options = session_options(args, live)
     console = ExperimenterConsole(interactive=not args.non_interactive)
     result = run_session(options, console=console)
+    # an incomplete session has already said what it kept, beside the resume line
     lines = [  # only what is on disk (the disk may have refused a table to the end)
         f"{t.parquet}  {t.disk_rows} ticks{'' if t.disk_complete else '  INCOMPLETE'}"
         + (f"  ({t.faults} device fault(s))" if t.faults else "")
         for t in result.trials
-        if t.disk_rows is not None
+        if t.disk_rows is not None and result.complete
     ]
-    stops.say("\n".join([*lines, f"session folder: {result.folder}"]), sys.stdout)
+    if not result.discarded:
+        stops.say("\n".join([*lines, f"session folder: {result.folder}"]), sys.stdout)
     return result.exit_code  # README, "Exit codes"

@@ -12,6 +12,7 @@ lost or failing is carried into the metadata (``device_faults``) of every trial 
 
 from __future__ import annotations
 
+import contextlib
 import shlex
 import shutil
 import sys
@@ -58,8 +59,10 @@ from xrm_teleop.experiment.rerun_log import LiveTarget
 from xrm_teleop.experiment.rig_builder import (
     RigRequest,
     SessionRig,
+    TactorChoice,
     build_rig,
     choose_clock,
+    choose_tactors,
     close_rig,
     is_simulated_subject,
     keep_simulated_profile,
@@ -105,7 +108,7 @@ from xrm_teleop.trial_file import read_trial_file, trial_stem
 class SessionOptions:
     subject: str
     input_spec: str = "keyboard"
-    tactor_spec: str = "none"
+    tactor_spec: str | None = None  # None: audio for a person in feedback tasks, else none
     protocol_path: str | None = None
     subjects_dir: Path = Path("subjects")
     seed: int = 0
@@ -159,6 +162,7 @@ class SessionResult:
     unwritten: list[Path] = field(default_factory=list)  # the disk refused them to the end
     disk_report: str = ""  # durable.DiskGuard.report(): what was and was not written
     error: str = ""  # the error that stopped the session, if one did
+    discarded: bool = False  # quit at the first prompt: nothing recorded, no folder kept
 
     @property
     def complete(self) -> bool:
@@ -345,6 +349,8 @@ class Session:
         self.control = TrialControl()
         self.seeds = np.random.SeedSequence(options.seed)
         self._said: set[str] = set()  # one-time warnings already given
+        self.tactors: TactorChoice | None = None  # --tactors as run (chosen in run())
+        self.rig: SessionRig | None = None  # while the session runs (the console shows it)
         self.health = DeviceHealth()
         self.events.subscribe(self.health)
         self._trial_faults: dict[Path, int] = {}  # parquet -> device faults in its metadata
@@ -404,12 +410,14 @@ class Session:
         words = [self.options.seed, ALL_TASKS.index(task.kind), sum(map(ord, stage))]
         return int(np.random.SeedSequence(words).generate_state(1)[0])
 
-    def _rig_request(self, subject_dir: Path) -> RigRequest:
+    def _rig_request(self, subject_dir: Path, tactors: TactorChoice, order) -> RigRequest:
         o = self.options
         return RigRequest(
             subject=self.subject,
             input_spec=o.input_spec,
-            tactor_spec=o.tactor_spec,
+            tactor_spec=tactors.spec,
+            tactors_default=tactors.default,
+            order=tuple(order),
             subjects_dir=Path(o.subjects_dir),
             subject_dir=subject_dir,
             seed=o.seed,
@@ -427,11 +435,13 @@ class Session:
         order = self._task_order()
         versions = software_versions()
         o = self.options
-        clock = choose_clock(o.clock, o.input_spec, o.tactor_spec, o.arm_spec)
-        rig = build_rig(
-            self._rig_request(subject_dir), self.protocol, self.events, self.rig_configs, self.seeds
-        )
+        tactors = choose_tactors(o.tactor_spec, o.input_spec, order)
+        clock = choose_clock(o.clock, o.input_spec, tactors.spec, o.arm_spec)
+        request = self._rig_request(subject_dir, tactors, order)
+        rig = build_rig(request, self.protocol, self.events, self.rig_configs, self.seeds)
+        self.tactors, self.rig = tactors, rig
         event_file: EventFile | None = None
+        new_subject = not subject_dir.exists()
         watch: LiveWatch | None = None
         try:
             self._prepare_subject(subject_dir)
@@ -455,6 +465,9 @@ class Session:
                 self.events.unsubscribe(event_file)
                 event_file.close()
         self._settle_writes(result)
+        if result.quit and not result.trials and not result.unwritten:
+            self._discard(result, subject_dir, new_subject)
+            return result
         if not result.complete:
             hint = self.resume_hint(result)
             # after a hang-up there is no terminal: the session folder says it too
@@ -466,6 +479,22 @@ class Session:
         if result.error:
             raise DataError(result.error)
         return result
+
+    def _discard(self, result: SessionResult, subject_dir: Path, new_subject: bool) -> None:
+        """q at the first prompt: no trial was recorded, so no session folder is left behind
+        (nor the subject's, if this session made it)."""
+        made_here = {"events.jsonl", "session.toml"}
+        if {p.name for p in result.folder.iterdir()} <= made_here:
+            shutil.rmtree(result.folder)
+            result.discarded = True
+            with contextlib.suppress(OSError):  # only if no other session is in it
+                result.folder.parent.rmdir()
+            if new_subject:
+                (subject_dir / "profile.toml").unlink(missing_ok=True)
+                with contextlib.suppress(OSError):
+                    subject_dir.rmdir()
+        if not self.options.quiet:
+            stops.say("Nothing was recorded; no session folder was kept.")
 
     def _settle_writes(self, result: SessionResult) -> None:
         """A last retry of whatever the disk refused; then the record of what is missing and
@@ -674,7 +703,7 @@ class Session:
         threshold = thresholds.of(task.feedback)
         n_ticks = int(round(task.duration_s / self.protocol.arm.period_s))
         if self.console is not None:
-            self.console.begin_task(self, task, index, threshold, n_ticks)
+            self.console.begin_task(self, task, index, threshold, n_ticks, thresholds=thresholds)
         self._warn_if_devices_down(index, task)
         if self.console is not None and not self.options.non_interactive:
             try:
@@ -875,7 +904,7 @@ class Session:
             "started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
             "seed": self.options.seed,
             "input": self.options.input_spec,
-            "tactors": self.options.tactor_spec,
+            **self._tactor_record(),
             "arm": self.options.arm_spec,
             "clock": "realtime" if clock.realtime else "fast",
             "simulated": self.simulated_subject,
@@ -887,6 +916,18 @@ class Session:
             "workload": {},
         }
         write_session_toml(folder, self._session_record, self.guard)
+
+    def _tactor_record(self) -> dict[str, Any]:
+        """session.toml's word on the tactors: the spec run, who chose it, what is live."""
+        from xrm_teleop.devices.tactors import describe_renderers
+
+        choice = self.tactors or TactorChoice(self.options.tactor_spec or "none", False)
+        live = describe_renderers(self.rig.tactors) if self.rig is not None else []
+        return {
+            "tactors": choice.spec,
+            "tactors_chosen": f"default: {choice.reason}" if choice.default else "--tactors",
+            "tactors_live": live,  # what the subject feels or hears; [] = nothing
+        }
 
     def _ask_workload(self, folder: Path, task: TaskSpec) -> None:
         """The protocol's questionnaire after a task; a subject not asked is recorded missing."""
@@ -968,8 +1009,6 @@ class Session:
             self.subject,
             "--input",
             o.input_spec,
-            "--tactors",
-            o.tactor_spec,
             "--tasks",
             ",".join(todo),
             "--subjects-dir",
@@ -977,6 +1016,12 @@ class Session:
             "--seed",
             str(o.seed),
         ]
+        # as run, so a default that worked is kept (a default of none is the default again)
+        chosen = self.tactors
+        tactors = chosen.spec if chosen is not None else o.tactor_spec
+        default_none = chosen is not None and chosen.default and tactors == "none"
+        if tactors is not None and not default_none:
+            args += ["--tactors", tactors]
         if o.protocol_path:
             args += ["--protocol", protocol_argument(o.protocol_path)]
         if o.rig_path:
@@ -993,6 +1038,8 @@ class Session:
         trained = weights if weights.exists() else o.weights
         if TASK_TRAINING not in todo and trained:
             args += ["--weights", str(Path(trained).resolve())]
+        if o.live is not None:  # --live [native|web]
+            args += ["--live"] + ([o.live.mode] if o.live.mode != "auto" else [])
         args += [
             flag
             for flag, on in (

@@ -502,10 +502,11 @@ def fresh_out_dir(out: Path | None, stem: str = "study") -> Path:
     ``out`` that exists and holds anything, or is a file, or that another run has just taken,
     is refused (ConfigError): a re-run never writes beside, into or over an earlier study.
     Without ``out``: ``out/<stem>-<UTC time>`` (suffixed -2, -3 ... within the same second)."""
+    # absolute: Dask workers write the sessions from their own working folder
     if out is not None:
-        return claim_out_dir(Path(out))
+        return claim_out_dir(Path(out).absolute())
     stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
-    base = Path("out") / f"{stem}-{stamp}"
+    base = Path("out").absolute() / f"{stem}-{stamp}"
     for n in range(1, 1000):
         candidate = base if n == 1 else base.with_name(f"{stem}-{stamp}-{n}")
         if candidate.exists():

@@ -10,7 +10,12 @@ import math
 import numpy as np
 import pytest
 
-from xrm_teleop.analysis.reach import reach_measures
+from xrm_teleop.analysis.reach import (
+    contact_load,
+    free_motion_envelope,
+    impact_load,
+    reach_measures,
+)
 from xrm_teleop.experiment.protocol import load_protocol, with_task_seconds
 from xrm_teleop.experiment.session import SessionOptions, run_session
 from xrm_teleop.paper import (
@@ -21,8 +26,8 @@ from xrm_teleop.paper import (
     TASK_REACH_TRAINING,
     TASK_TRAINING,
 )
-from xrm_teleop.reach.assist import ControlAssist
-from xrm_teleop.reach.geometry import arm_geometry, joint_angles, tip, two_joint_ik
+from xrm_teleop.reach.assist import DIR_LEFT, ControlAssist
+from xrm_teleop.reach.geometry import arm_geometry, joint_angles, outer_edge, tip, two_joint_ik
 from xrm_teleop.reach.targets import (
     START_POSTURE,
     ReachConfig,
@@ -139,22 +144,85 @@ def test_adaptive_switching_learns_which_joint_comes_next_and_the_fixed_order_st
     assert plain.step(flick).active_joint == 2
 
 
-def test_shared_control_slows_only_above_the_onset_and_not_at_autonomy_zero():
+def _near_left_wall(gap_m: float = 0.005):
+    """The straight arm turned so the pad is ``gap_m`` from the left wall."""
+    v = GEOM.wall_v - GEOM.pad_radius - gap_m
+    return (math.asin(v / GEOM.reach), 0.0, 0.0, 0.0)
+
+
+def test_shared_control_slows_only_commands_towards_a_forecast_impact():
     assist = ControlAssist(ReachConfig(min_speed_fraction=0.2), (0, 1, 2, 3), GEOM)
     assist.onset = 100.0
-    assist.begin_task(adaptive=False, autonomy=1.0, learn_load=False)
-    assist.state.load_forecast = 50.0
-    assert assist.speed_factor(0, 0.5) == 1.0  # free motion: the operator's command
-    assist.state.load_forecast = 150.0
-    assert assist.speed_factor(0, 0.5) == pytest.approx(1.0 - 0.8 * 0.5)
-    assist.state.load_forecast = 400.0
-    assert assist.speed_factor(0, 0.5) == pytest.approx(0.2)
+    # a learned forecast: heavy load ahead when the arm's edge moves left near the left wall
+    wall_v, rates = outer_edge(joint_angles(_positions(_near_left_wall())), GEOM)
+    assert GEOM.wall_v - 0.01 < wall_v < GEOM.wall_v  # some part is within 1 cm of the wall
+    assert rates[0] > rates[1] > rates[2] > 0  # every joint turning CCW moves it left
+    w = assist.load.weights
+    w[assist.load.index(wall_v, DIR_LEFT)] = 400.0 / (1 - assist.config.load_gamma)
     controller = Controller()
     controller.assist = assist
+    assist.begin_task(adaptive=False, autonomy=1.0, learn_load=False)
+    assist.observe(JointCommand(0, 0.0), _readings(_near_left_wall()))
+    # the shoulder turning CCW moves the pad left, into the wall: slowed to the minimum
+    assert assist.commanded_direction(0, 0.5) == DIR_LEFT
     assert controller.step(StickSample(1.0, 0.0)).velocity_rad_s == pytest.approx(0.2)
+    assert assist.state.commanded_forecast == pytest.approx(400.0)
+    # away from the wall (CW): the operator's full command, at once
+    assert controller.step(StickSample(-1.0, 0.0)).velocity_rad_s == pytest.approx(-1.0)
+    # a forecast between the onset and twice it slows in proportion
+    w[assist.load.index(wall_v, DIR_LEFT)] = 150.0 / (1 - assist.config.load_gamma)
+    assert assist.speed_factor(0, 0.5) == pytest.approx(1.0 - 0.8 * 0.5)
+    # in the middle of the box nothing is forecast: untouched both ways
+    assist.observe(JointCommand(0, 0.0), _readings(START_POSTURE))
+    assert assist.speed_factor(0, 0.5) == 1.0 and assist.speed_factor(0, -0.5) == 1.0
+    # autonomy 0 (the reach task): never slowed, even into the wall
     assist.begin_task(adaptive=False, autonomy=0.0, learn_load=False)
-    assist.state.load_forecast = 400.0
+    assist.observe(JointCommand(0, 0.0), _readings(_near_left_wall()))
     assert controller.step(StickSample(1.0, 0.0)).velocity_rad_s == pytest.approx(1.0)
+
+
+def test_the_free_motion_envelope_is_calibrated_on_the_reach_warmup():
+    rng = np.random.default_rng(0)
+    assist = ControlAssist(ReachConfig(), (0, 1, 2, 3), GEOM)
+    # the paper's training pushes on the walls: heavy load on its moving ticks
+    assist.begin_task(adaptive=False, autonomy=0.0, learn_load=True)
+    for _ in range(200):
+        assist.observe(JointCommand(0, 0.5), _readings(START_POSTURE, (400, 30, 10, 10)))
+    # the reach warm-up's free motion: ~60 summed, sd ~5
+    assist.begin_task(adaptive=False, autonomy=0.0, learn_load=True, reach_warmup=True)
+    for _ in range(400):
+        load = (int(40 + 5 * rng.standard_normal()), 10, 5, 5)
+        assist.observe(JointCommand(1, 0.5), _readings(START_POSTURE, load))
+    onset = assist.calibrate()
+    assert 70.0 < onset < 90.0  # median 60 + 4 robust sd (~5), not pulled up by the pushes
+    # without a reach warm-up, every warm-up's moving ticks
+    other = ControlAssist(ReachConfig(), (0, 1, 2, 3), GEOM)
+    other.begin_task(adaptive=False, autonomy=0.0, learn_load=True)
+    for _ in range(50):
+        other.observe(JointCommand(0, 0.5), _readings(START_POSTURE, (400, 30, 10, 10)))
+    assert other.calibrate() == pytest.approx(454.0)
+    assert ControlAssist(ReachConfig(), (0, 1, 2, 3), GEOM).calibrate() is None
+
+
+def test_impact_load_counts_only_what_the_walls_add_and_contact_load_the_contact_ticks():
+    n = 100
+    load = np.full(n, 15, dtype=np.int64)  # per servo: 60 summed in free motion
+    load[40:45] = 300  # an impact: 1200 summed for 5 ticks
+    columns = {f"{j}_load": load.copy() for j in ("shoulder", "elbow", "wrist", "hand")}
+    columns["shoulder_load"] = load | 1024  # the direction bit is not load
+    columns["command_velocity"] = np.where(np.arange(n) < 80, 0.5, 0.0)
+    columns["contact"] = np.zeros(n, dtype=bool)
+    columns["contact"][40:46] = True
+    meta = {"reach": {"free_motion_envelope": 100.0}}
+    envelope = free_motion_envelope(columns, meta)
+    assert envelope == 100.0
+    assert impact_load(columns, envelope) == pytest.approx(5 * (1200 - 100))
+    assert contact_load(columns) == pytest.approx(5 * 1200 + 60)
+    # no envelope saved: the trial's own moving ticks (median 60, sd 0 -> 60 + 4)
+    assert free_motion_envelope(columns, {"reach": {}}) == pytest.approx(64.0)
+    # a real arm: contact unknown
+    columns["contact"] = np.array([None] * n, dtype=object)
+    assert math.isnan(contact_load(columns))
 
 
 def test_the_load_forecast_learns_the_walls_from_pushes_into_them():
@@ -169,8 +237,8 @@ def test_the_load_forecast_learns_the_walls_from_pushes_into_them():
             assist.observe(JointCommand(0, 0.5), _readings((wall, 0, 0, 0), (900, 200, 50, 20)))
         for a in np.linspace(wall, 0.0, 20):
             assist.observe(JointCommand(0, -0.5), _readings((a, 0, 0, 0)))
-    near = assist.load.index(GEOM.wall_v - GEOM.pad_radius - 0.005, 1)
-    middle = assist.load.index(0.0, 1)
+    near = assist.load.index(outer_edge((wall - 0.02, 0, 0, 0), GEOM)[0], DIR_LEFT)
+    middle = assist.load.index(outer_edge((wall / 3, 0, 0, 0), GEOM)[0], DIR_LEFT)
     w, b = assist.load.weights, assist.load.bias
     assert (w[near] + w[b]) > 3 * (w[middle] + w[b])
     assert assist.calibrate() is not None
@@ -254,3 +322,92 @@ def test_a_recorded_reach_session_re_simulates_bit_for_bit(tmp_path):
                     a.task,
                     col,
                 )
+
+
+def test_a_stopped_functional_session_resumes_its_reach_learners_through_the_resume_line(
+    tmp_path,
+):
+    import shlex
+    import subprocess
+
+    from xrm_teleop.experiment.session import Session
+    from xrm_teleop.predict.learner import read_arrays, read_weights
+
+    options = SessionOptions(
+        subject="sim-03", input_spec="sim:sim-03", subjects_dir=tmp_path, seed=2,
+        non_interactive=True, rerun=False, quiet=True, task_seconds=15.0,
+        protocol_path="functional",  # as `--protocol functional` gives it
+    )  # fmt: skip
+    session = Session(options)
+
+    def stop_after_the_warmups(event):  # the experimenter's q during the reach warm-up
+        if event.kind == "task_start" and event.data["task"] == TASK_REACH_TRAINING:
+            session.control.quit_after_task = True
+
+    session.events.subscribe(stop_after_the_warmups)
+    first = session.run()
+    assert first.quit and [t.task for t in first.trials] == [TASK_TRAINING, TASK_REACH_TRAINING]
+    saved = first.folder / "weights.npz"
+    arrays = read_arrays(saved, "reach_")
+    extra = read_weights(saved)[1]["extra"]
+    assert extra["reach"]["learned_in"] == [TASK_TRAINING, TASK_REACH_TRAINING]
+    assert extra["calibration"] is not None  # the paper learner's calibration is kept too
+    onset = float(arrays["reach_onset"])
+    assert onset > 0 and np.abs(arrays["reach_switch_weights"]).sum() > 0
+    line = (first.folder / "resume.txt").read_text().strip().splitlines()[-1].strip()
+    argv = shlex.split(line)
+    tests = [t.kind for t in load_protocol("functional").task_order("sim-03")[2:]]
+    assert argv[argv.index("--tasks") + 1] == ",".join(tests)
+    assert argv[argv.index("--weights") + 1] == str(saved.resolve())
+    # pasted into a shell, it runs the three reach tests with the trained reach learners
+    run = subprocess.run(line, shell=True, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    resumed = sorted((tmp_path / "sim-03" / "sessions").iterdir())[-1]
+    assert resumed != first.folder
+    events = [json.loads(x) for x in (resumed / "events.jsonl").open()]
+    assert any(e["kind"] == "reach_learners" for e in events)
+    for trial in sorted(resumed.glob("*.parquet")):
+        _, meta = read_trial_table(trial)
+        assert meta["reach"]["shared_control_onset"] == pytest.approx(onset)
+    after = read_arrays(resumed / "weights.npz", "reach_")
+    # the load forecast is frozen in the tests; the switching predictions kept learning
+    assert np.array_equal(after["reach_load_weights"], arrays["reach_load_weights"])
+    assert not np.array_equal(after["reach_switch_weights"], arrays["reach_switch_weights"])
+    learned = read_weights(resumed / "weights.npz")[1]["extra"]["reach"]["learned_in"]
+    assert learned == [TASK_TRAINING, TASK_REACH_TRAINING, *tests]
+    # weights without the reach warm-up's learners: the resume runs the warm-up again
+    from xrm_teleop.predict.learner import Learner
+
+    Learner.load(saved).save(saved, **{k: v for k, v in extra.items() if k != "reach"})
+    assert session.remaining_tasks(first) == [TASK_REACH_TRAINING, *tests]
+
+
+def test_a_reach_trials_review_shows_the_target_the_distance_and_the_speed_factor(tmp_path):
+    from test_recording import column_values, rrd_chunks
+
+    options = SessionOptions(
+        subject="sim-01", input_spec="sim:sim-01", subjects_dir=tmp_path, seed=1,
+        non_interactive=True, quiet=True, tasks=(TASK_REACH_TRAINING, TASK_REACH_SHARED),
+    )  # fmt: skip
+    result = run_session(options, protocol=_functional(20.0))
+    trial = result.trials[-1]
+    chunks = rrd_chunks(trial.rrd)
+    for entity in ("/reach/target", "/reach/fingertip", "/reach/distance_cm",
+                   "/reach/speed_percent"):  # fmt: skip
+        assert entity in chunks, entity
+    columns, meta = read_trial_table(trial.parquet)
+    from xrm_teleop.reach.targets import replay_reached, targets_from_metadata
+
+    positions = np.column_stack([columns[f"{j}_position"] for j in
+                                 ("shoulder", "elbow", "wrist", "hand")])  # fmt: skip
+    targets = targets_from_metadata(meta)
+    ticks = column_values(chunks["/reach/distance_cm"], "tick")
+    values = column_values(chunks["/reach/distance_cm"], "scalars")
+    assert sorted(ticks) == list(range(len(positions)))
+    first = replay_reached(positions[:1], targets, 0.05)
+    by_tick = dict(zip(ticks, values, strict=True))
+    assert by_tick[0][0] == pytest.approx(first.distance_m * 100)
+    assert by_tick[0][1] == pytest.approx(targets[0].tolerance_m * 100)
+    speed = [v[0] for v in column_values(chunks["/reach/speed_percent"], "scalars")]
+    moving = [v for v in speed if v == v]  # NaN where the stick asked for nothing
+    assert moving and all(0.0 < v <= 100.0 + 1e-9 for v in moving)

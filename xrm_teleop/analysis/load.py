@@ -33,10 +33,11 @@ WANTED_COLUMNS: tuple[str, ...] = (
     "tactor_shoulder",
     "contact",
     "input_ok",
-    # the reach tasks' measures (analysis/reach.py): every joint, and the switches
+    # the reach tasks' measures (analysis/reach.py): every joint, the switches, the command
     *(f"{j}_{what}" for j in ("elbow", "wrist", "hand") for what in ("position", "load")),
     "shoulder_load",
     "switched",
+    "command_velocity",
 )
 REQUIRED_COLUMNS: tuple[str, ...] = ("shoulder_position", "shoulder_load_magnitude")
 

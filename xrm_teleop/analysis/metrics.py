@@ -90,6 +90,8 @@ class TrialMetrics:
     n_switches: float = NAN
     switches_per_target: float = NAN
     time_per_target_s: float = NAN
+    impact_load: float = NAN  # the four servos' load above the free-motion envelope
+    contact_load: float = NAN  # the four servos' load on ground-truth contact ticks
 
     @property
     def bin_fraction(self) -> np.ndarray:
@@ -321,6 +323,8 @@ def trial_metrics(trial: Trial, config: MetricsConfig | None = None) -> TrialMet
             metrics.switches_per_target = reach.switches_per_target
             metrics.time_per_target_s = reach.time_per_target_s
             metrics.summed_load = reach.summed_load
+            metrics.impact_load = reach.impact_load
+            metrics.contact_load = reach.contact_load
     return metrics
 
 

@@ -8,10 +8,23 @@ the same rule the task ran live (``reach.targets.replay_reached``):
 - ``switches_per_target``: ``n_switches / targets_reached`` (NaN with none reached);
 - ``time_per_target_s``: mean seconds from a target showing to its hold completing;
 - ``summed_load`` (for a reach trial): the four servos' Present Load magnitudes summed over
-  every tick, since the whole arm meets the walls (a paper trial keeps the shoulder's).
+  every tick, since the whole arm meets the walls (a paper trial keeps the shoulder's);
+- ``impact_load``: the part of each tick's four-servo load above the subject's
+  **free-motion envelope**, summed over the trial: sum of max(0, load_t - E). E is the
+  median + 4 robust sd of the summed load on the moving ticks of the subject's reach warm-up
+  (the trial metadata's ``reach.free_motion_envelope``; the trial's own moving ticks if it
+  has none). The paper's reading of its own result: predictive feedback "recorded no
+  electrical load significantly above that originating from robot arm motion through free
+  space". Free motion costs load on every moving tick (gearbox friction, the held joints
+  reacting), so over a 5-minute trial ``summed_load`` measures mostly how much the arm
+  moved; ``impact_load`` measures what the walls added. It needs only Present Load, so it
+  works on a real arm;
+- ``contact_load``: the summed load on ticks with ground-truth wall contact (the
+  simulation's check on ``impact_load``; NaN where contact is unknown, as on a real arm).
 
 The comparisons: adaptive switching against the fixed order on switches per target, shared
-control against ``reach`` on summed load, and both against ``reach`` on targets reached.
+control against ``reach`` on summed load and on impact load, and both against ``reach`` on
+targets reached.
 """
 
 from __future__ import annotations
@@ -25,30 +38,44 @@ import numpy as np
 
 from xrm_teleop.analysis.stats import StatsResult, paired_stats
 from xrm_teleop.paper import REACH_TASKS, TASK_REACH, TASK_REACH_ADAPTIVE, TASK_REACH_SHARED
+from xrm_teleop.reach.assist import robust_envelope
 from xrm_teleop.reach.targets import replay_reached, targets_from_metadata
 from xrm_teleop.signals import JOINTS, MAGNITUDE_MASK
+from xrm_teleop.trial_table import known_contact
 
 REACH_FIELDS: tuple[str, ...] = (
     "targets_reached",
     "n_switches",
     "switches_per_target",
     "time_per_target_s",
+    "impact_load",
+    "contact_load",
 )
 # (measure, method task, baseline task): what each method is for, and that it costs no targets
 REACH_COMPARISONS: tuple[tuple[str, str, str], ...] = (
     ("switches_per_target", TASK_REACH_ADAPTIVE, TASK_REACH),
     ("summed_load", TASK_REACH_SHARED, TASK_REACH),
+    ("impact_load", TASK_REACH_SHARED, TASK_REACH),
     ("targets_reached", TASK_REACH_ADAPTIVE, TASK_REACH),
     ("targets_reached", TASK_REACH_SHARED, TASK_REACH),
 )
-# The issue's criteria (method / baseline ratio of the means over subjects)
+# The issue's criteria (method / baseline ratio of the means over subjects), and the same
+# 0.8x bound on the load the walls add (``impact_load``: what shared control acts on)
 CRITERIA: tuple[tuple[str, str, str, float], ...] = (
     ("switches_per_target", TASK_REACH_ADAPTIVE, "<=", 0.85),
     ("targets_reached", TASK_REACH_ADAPTIVE, ">=", 0.9),
     ("summed_load", TASK_REACH_SHARED, "<=", 0.8),
+    ("impact_load", TASK_REACH_SHARED, "<=", 0.8),
     ("targets_reached", TASK_REACH_SHARED, ">=", 0.9),
 )
-TABLE_MEASURES = ("targets_reached", "switches_per_target", "summed_load", "time_per_target_s")
+TABLE_MEASURES = (
+    "targets_reached",
+    "switches_per_target",
+    "summed_load",
+    "impact_load",
+    "contact_load",
+    "time_per_target_s",
+)
 
 
 @dataclass(frozen=True)
@@ -58,16 +85,45 @@ class ReachMeasures:
     switches_per_target: float
     time_per_target_s: float
     summed_load: float
+    impact_load: float
+    contact_load: float
+
+
+def arm_load(columns: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Each tick's four servo Present Load magnitudes (bits 0-9) summed, raw units."""
+    return sum(
+        np.asarray(columns[f"{j}_load"], dtype=np.int64) & MAGNITUDE_MASK for j in JOINTS
+    )
 
 
 def arm_summed_load(columns: Mapping[str, np.ndarray]) -> float:
     """The four servos' Present Load magnitudes (bits 0-9) summed over every tick."""
-    return float(
-        sum(
-            (np.asarray(columns[f"{j}_load"], dtype=np.int64) & MAGNITUDE_MASK).sum()
-            for j in JOINTS
-        )
-    )
+    return float(arm_load(columns).sum())
+
+
+def free_motion_envelope(columns: Mapping[str, np.ndarray], meta: Mapping) -> float:
+    """E of ``impact_load``: the reach warm-up's, from the metadata; else this trial's own."""
+    saved = (meta.get("reach") or {}).get("free_motion_envelope")
+    if saved is not None and math.isfinite(float(saved)):
+        return float(saved)
+    load = arm_load(columns)
+    moving = np.asarray(columns["command_velocity"], dtype=float) != 0.0
+    own = robust_envelope(load[moving])
+    return own if own is not None else math.inf
+
+
+def impact_load(columns: Mapping[str, np.ndarray], envelope: float) -> float:
+    """Sum over ticks of the four-servo load above ``envelope`` (raw units)."""
+    excess = arm_load(columns).astype(float) - envelope
+    return float(excess[excess > 0.0].sum())
+
+
+def contact_load(columns: Mapping[str, np.ndarray]) -> float:
+    """The four-servo load summed over ground-truth contact ticks (NaN when unknown)."""
+    touch = known_contact(columns.get("contact"))
+    if touch is None:
+        return math.nan
+    return float(arm_load(columns)[touch].sum())
 
 
 def reach_measures(
@@ -91,6 +147,8 @@ def reach_measures(
         switches_per_target=switched / reached if reached else math.nan,
         time_per_target_s=float(np.mean(times)) if times else math.nan,
         summed_load=arm_summed_load(columns),
+        impact_load=impact_load(columns, free_motion_envelope(columns, meta)),
+        contact_load=contact_load(columns),
     )
 
 
@@ -139,9 +197,10 @@ def reach_figure(stats: dict[str, StatsResult], path: Path) -> Path:
     panels = (
         ("switches_per_target", "switches per target"),
         ("summed_load", "summed load, four servos (raw)"),
+        ("impact_load", "impact load: above free motion (raw)"),
         ("targets_reached", "targets reached"),
     )
-    fig = Figure(figsize=(11.0, 3.8), layout="constrained")
+    fig = Figure(figsize=(14.0, 3.8), layout="constrained")
     axes = fig.subplots(1, len(panels))
     for ax, (measure, label) in zip(axes, panels, strict=True):
         conds = stats[measure].conditions
@@ -187,11 +246,13 @@ def reach_section(stats: dict[str, StatsResult], figure: str | None) -> list[str
         "## Reach tasks: adaptive switching and shared control (docs/functional-task.md)",
         "",
         "Each subject counts once (the mean of their trials). Summed load here is the four "
-        "servos' Present Load summed over the trial.",
+        "servos' Present Load summed over the trial; impact load, the part of it above the "
+        "subject's free-motion envelope (analysis/reach.py); contact load, the summed load on "
+        "ground-truth contact ticks (simulation only).",
         "",
         "| condition | n | targets reached | switches per target | summed load | "
-        "time per target, s |",
-        "|---|---|---|---|---|---|",
+        "impact load | contact load | time per target, s |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for t in tasks:
         cells = []

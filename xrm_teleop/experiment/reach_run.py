@@ -11,16 +11,22 @@ the trial's metadata, from which the analysis recomputes every measure.
 from __future__ import annotations
 
 import contextlib
+from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from xrm_teleop.errors import DataError
 from xrm_teleop.events import EventLog
 from xrm_teleop.experiment.protocol import Protocol, TaskSpec
 from xrm_teleop.paper import (
     TASK_REACH_ADAPTIVE,
     TASK_REACH_SHARED,
+    TASK_REACH_TRAINING,
     WARMUP_TASKS,
 )
-from xrm_teleop.reach.assist import ControlAssist
+from xrm_teleop.predict.learner import read_arrays, read_weights
+from xrm_teleop.reach.assist import ARRAY_PREFIX, ControlAssist
 from xrm_teleop.reach.geometry import arm_geometry
 from xrm_teleop.reach.targets import ReachScene, Target, TargetTracker, make_targets
 from xrm_teleop.sim.arm import SHOULDER_CENTRE_RAW
@@ -28,6 +34,19 @@ from xrm_teleop.sim.loop import Rig
 from xrm_teleop.sim.servo import position_to_rad
 
 _CENTRE_RAD = position_to_rad(SHOULDER_CENTRE_RAW)
+
+
+def reach_warmed_up(weights: Path | None) -> bool:
+    """``weights`` (a weights.npz) holds reach learners trained in the reach warm-up."""
+    if weights is None or not Path(weights).is_file():
+        return False
+    try:
+        if not read_arrays(weights, ARRAY_PREFIX):
+            return False
+        saved = read_weights(weights)[1].get("extra", {}).get("reach") or {}
+    except DataError:
+        return False
+    return TASK_REACH_TRAINING in saved.get("learned_in", [])
 
 
 class ReachRun:
@@ -39,11 +58,52 @@ class ReachRun:
         self.events = events
         self.geom = arm_geometry(protocol.arm.urdf_path)
         self.targets: list[Target] = make_targets(self.config, self.geom)
-        self.assist = ControlAssist(self.config, protocol.controller.joints, self.geom)
+        self.assist = ControlAssist(
+            self.config, protocol.controller.joints, self.geom, protocol.arm.period_s
+        )
         self.tracker: TargetTracker | None = None
         self.task: TaskSpec | None = None
         self._marker: tuple[Any, int] | None = None  # (pybullet client, body) of the drawn target
         self._calibrated = False
+        self.learned_in: list[str] = []  # the tasks the assist's learners have learned in
+
+    # -- what was learned, kept in the session's weights.npz --
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        return self.assist.to_arrays()
+
+    def state_metadata(self) -> dict[str, Any]:
+        return {"layout": self.assist.layout(), "learned_in": list(self.learned_in)}
+
+    def load_state(self, path: Path) -> bool:
+        """Start from the reach learners saved in ``path`` (a weights.npz); False (and a
+        warning) when it has none: they then start untrained."""
+        arrays = read_arrays(path, ARRAY_PREFIX)
+        if not arrays:
+            self.events.emit(
+                "warning",
+                f"{path} holds no reach learners (saved before the reach warm-up, or by a "
+                "paper-protocol session): the switching predictions and the load forecast "
+                "start untrained",
+            )
+            return False
+        self.assist.load_arrays(arrays, str(path))
+        saved = read_weights(path)[1].get("extra", {}).get("reach") or {}
+        self.learned_in = [str(k) for k in saved.get("learned_in", [])]
+        onset = self.assist.onset
+        self.events.emit(
+            "reach_learners",
+            f"reach learners loaded from {path} (learned in "
+            f"{', '.join(self.learned_in) or 'unknown tasks'}; shared-control onset "
+            + (f"{onset:.0f})" if onset is not None else "not calibrated yet)"),
+            learned_in=self.learned_in,
+            shared_control_onset=onset,
+        )
+        return True
+
+    @property
+    def warmed_up(self) -> bool:
+        """The reach warm-up has trained the learners (here or in the session resumed)."""
+        return TASK_REACH_TRAINING in self.learned_in
 
     # -- per task --
     def begin_task(self, rig: Rig, task: TaskSpec) -> None:
@@ -56,6 +116,7 @@ class ReachRun:
             adaptive=task.kind == TASK_REACH_ADAPTIVE,
             autonomy=self.config.autonomy if task.kind == TASK_REACH_SHARED else 0.0,
             learn_load=learn_load,
+            reach_warmup=task.kind == TASK_REACH_TRAINING,
         )
         rig.controller.assist = self.assist if task.is_reach else None
         self.tracker = None
@@ -71,9 +132,11 @@ class ReachRun:
             onset = self.assist.calibrate()
             self.events.emit(
                 "calibration",
-                "shared control: slows the arm above a load forecast of "
+                "shared control: slows commands towards a wall whose load forecast exceeds "
+                "the free-motion envelope of the summed load, "
                 + (f"{onset:.0f}" if onset is not None else "(none: no warm-up data)"),
                 shared_control_onset=onset,
+                free_motion_envelope=onset,
             )
 
     def start(self, rig: Rig) -> None:
@@ -103,7 +166,13 @@ class ReachRun:
             "autonomy": self.config.autonomy if task.kind == TASK_REACH_SHARED else 0.0,
             "min_speed_fraction": self.config.min_speed_fraction,
             "shared_control_onset": a.onset,
+            # the summed load free motion stays under (the impact-load measure's yardstick)
+            "free_motion_envelope": a.onset,
             "fixed_order": list(a.fixed_order),
+            # the controller's stick-to-speed map, so the review can show shared control's
+            # speed factor (command_velocity over what the stick alone asked for)
+            "max_speed_rad_s": self.protocol.controller.max_speed_rad_s,
+            "invert_x": self.protocol.controller.invert_x,
         }
 
     # -- per tick --
@@ -113,6 +182,11 @@ class ReachRun:
             self.tracker.step(result.readings.position, k)
 
     def end_task(self) -> None:
+        task, self.task = self.task, None
+        if task is not None and (task.is_reach or task.kind in WARMUP_TASKS):
+            self.learned_in.append(task.kind)  # the load forecast or the switching learned
+            if task.kind in WARMUP_TASKS:
+                self.assist.calibrate()  # saved with the weights: a resumed session has it
         self._remove_marker()
         self.tracker = None
 

@@ -33,6 +33,10 @@ rerun entity tree (stage names, as in the loop)::
     /reach/target, /reach/fingertip   a reach task's target on show (from its target_shown
                                events) and the fingertip pad (forward kinematics of Present
                                Position), in the 3D view
+    /reach/distance_cm         the fingertip's distance from the target on show, and its
+                               tolerance (the targets replayed from the metadata's list)
+    /reach/speed_percent       shared control's speed factor: command_velocity over what the
+                               stick alone asked for, % (100 outside reach_shared)
     /events                    TextLog of every EventLog event
 """
 
@@ -150,6 +154,7 @@ _SENT_COLUMNS = (
     "cumulant",
     *(f"tactor_{t}" for t in TACTORS),
     "contact",
+    "command_velocity",
 )
 
 
@@ -214,11 +219,13 @@ class RerunTrialLog:
         self._joints = joints
         self._static = (arm_urdf, box_urdf, metadata)
         self._reach = "reach" in metadata  # a reach task: draw its targets and the fingertip
+        self._trackers: dict[int, object] = {}  # per stream: the targets replayed so far
         if self._reach:
             from xrm_teleop.reach.geometry import arm_geometry
 
             self._geom = arm_geometry(urdf_dir)
-        blueprint = trial_blueprint()
+            self._reach_meta = metadata
+        blueprint = trial_blueprint(reach=self._reach)
         rec = self._new_stream()
         rec.save(path, default_blueprint=blueprint)
         self.rec = rec
@@ -293,6 +300,16 @@ class RerunTrialLog:
                 names=["contact (ground truth)"], interpolation_mode=[step]
             ),
         }
+        if self._reach:
+            styles["/reach/distance_cm"] = rr.SeriesLines(
+                names=["fingertip to target, cm", "target tolerance, cm"],
+                colors=[(30, 150, 50), (150, 150, 150)],
+                widths=[1.5, 0.75],
+            )
+            styles["/reach/speed_percent"] = rr.SeriesLines(
+                names=["shared control: speed, % of the stick's"],
+                colors=[(200, 60, 160)],
+            )
         for name in self.thresholds:
             active = name in self.active
             # only the policy's own threshold switches tactors; the rest are for comparison
@@ -391,6 +408,7 @@ class RerunTrialLog:
                 )
             if self._reach:
                 self._send_fingertip(rec, index, col)
+                self._send_reach_series(rec, index, col)
             if self.thresholds:
                 # two points per batch draw the (constant) threshold as a line
                 ends = [0, len(ticks) - 1]
@@ -435,6 +453,44 @@ class RerunTrialLog:
             index,
             rr.Points3D.columns(positions=xyz).partition([1] * len(xyz)),
         )
+
+    def _send_reach_series(self, rec, index, col: dict[str, np.ndarray]) -> None:
+        """The fingertip's distance from the target on show (cm, with the tolerance) and
+        shared control's speed factor (% of what the stick asked for; gaps when it asked for
+        nothing), from the same columns the analysis reads."""
+        from xrm_teleop.reach.targets import TargetTracker, targets_from_metadata
+        from xrm_teleop.sim.controller import scaled_deadzone
+
+        rr = self._rr
+        meta = self._reach_meta
+        tracker = self._trackers.get(id(rec))
+        if tracker is None:
+            targets = targets_from_metadata(meta)
+            period = float(meta.get("period_s", 0.05))
+            tracker = TargetTracker(targets, period, self._geom)
+            tracker.start()
+            self._trackers[id(rec)] = tracker
+        positions = np.column_stack([col[f"{j}_position"] for j in JOINTS]).tolist()
+        distance, tolerance = [], []
+        for tick, row in zip(col["tick"].tolist(), positions, strict=True):
+            target = tracker.current
+            tracker.step(row, tick)
+            distance.append(tracker.distance_m * 100.0 if target is not None else np.nan)
+            tolerance.append(target.tolerance_m * 100.0 if target is not None else np.nan)
+        rec.send_columns(
+            "/reach/distance_cm",
+            index,
+            rr.Scalars.columns(scalars=np.column_stack((distance, tolerance))),
+        )
+        reach = meta.get("reach") or {}
+        top = float(reach.get("max_speed_rad_s", 1.0))
+        dz = float(meta.get("controller_deadzone", 0.1))
+        sign = -1.0 if reach.get("invert_x") else 1.0
+        asked = np.array([scaled_deadzone(sign * x, dz) * top for x in col["stick_x"].tolist()])
+        got = np.asarray(col["command_velocity"], dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            factor = np.where((asked != 0.0) & (got != 0.0), 100.0 * got / asked, np.nan)
+        rec.send_columns("/reach/speed_percent", index, rr.Scalars.columns(scalars=factor))
 
     def _send_targets(self, rec, events: list[Event]) -> None:
         rr = self._rr
@@ -487,12 +543,14 @@ class RerunTrialLog:
         threading.Thread(target=rec.disconnect, name="rerun-live-close", daemon=True).start()
 
 
-def trial_blueprint():
+def trial_blueprint(reach: bool = False):
     """3D arm and box beside load / prediction / tactor panels, with the event log below.
 
     The same for every trial: the viewer keeps one blueprint per application, so a layout
     naming one trial's threshold entities would hide another trial's (``/thresholds/**``
-    takes whichever the trial has).
+    takes whichever the trial has). A reach trial's adds one panel (the fingertip's distance
+    from the target, shared control's speed factor), a superset: opened beside a paper
+    trial, whichever blueprint the viewer keeps shows both.
     """
     import rerun.blueprint as rrb
 
@@ -504,7 +562,8 @@ def trial_blueprint():
             "/workspace/**",
             "/tf_roots/**",
             "/arm/joints/**",
-            "/reach/**",
+            "/reach/target",
+            "/reach/fingertip",
             "- /xrm/collision_geometries/**",
             "- /workspace/collision_geometries/**",
         ],
@@ -523,6 +582,16 @@ def trial_blueprint():
         ),
         rrb.TimeSeriesView(name="tactors and contact", contents=["/tactors/**", "/arm/contact"]),
         rrb.TimeSeriesView(name="Present Position (raw)", contents=["/servos/position"]),
+        *(
+            [
+                rrb.TimeSeriesView(
+                    name="reach: fingertip to target (cm), shared-control speed (%)",
+                    contents=["/reach/distance_cm", "/reach/speed_percent"],
+                )
+            ]
+            if reach
+            else []
+        ),
     )
     return rrb.Blueprint(
         rrb.Horizontal(

@@ -64,7 +64,9 @@ from xrm_teleop.paper import (
     FEEDBACK_PREDICTIVE,
     FEEDBACK_REACTIVE,
     PAPER_THRESHOLDS,
+    REACH_TEST_TASKS,
     TASK_PREDICTIVE,
+    TASK_REACH_TRAINING,
     TASK_TRAINING,
 )
 from xrm_teleop.predict.learner import Learner
@@ -295,6 +297,7 @@ class Session:
         self.events.subscribe(self.health)
         self._trial_faults: dict[Path, int] = {}  # parquet -> device faults in its metadata
         self.reach = None  # a ReachRun when the protocol has reach tasks
+        self._weights_extra: dict[str, Any] = {}  # weights.npz's metadata, kept for re-saves
         if self.protocol.has_reach:
             from xrm_teleop.experiment.reach_run import ReachRun
 
@@ -388,6 +391,9 @@ class Session:
             self._write_session_toml(folder, order, versions, clock)
             if self.options.weights:
                 result.calibration = saved_calibration(rig.learner, self.options.weights)
+                self._weights_extra = dict(rig.learner.saved_metadata.get("extra") or {})
+                if self.reach is not None:
+                    self.reach.load_state(Path(self.options.weights))
             self._run_tasks(rig, order, result, clock, versions, event_file)
         finally:
             close_rig(rig)
@@ -442,6 +448,8 @@ class Session:
                     result.quit = True
                     break
                 result.trials.append(record)
+                if self.reach is not None and task.is_reach:
+                    self._save_reach_learners(result.folder, rig.learner)
                 if task.kind == TASK_TRAINING and self.protocol.learning_in(task):
                     # saved before anything waits on a person (the questionnaire)
                     result.calibration = (
@@ -489,12 +497,27 @@ class Session:
                 )
 
     def _save_weights(self, folder: Path, learner: Learner, **metadata: Any) -> None:
-        """weights.npz through the disk guard (atomic; kept in memory while the disk is full)."""
+        """weights.npz through the disk guard (atomic; kept in memory while the disk is full).
+        With reach tasks the reach learners go into the same file (``reach_*`` arrays and
+        ``extra.reach``), so ``--weights`` resumes them too."""
         path = folder / "weights.npz"
         if not np.isfinite(learner.weights_per_joint).all():
             self.events.emit("warning", f"{path.name} not saved: the weights are not finite")
             return
-        self.guard.write_file(path, learner.npz_bytes(path, **metadata))
+        metadata.pop("reach", None)
+        self._weights_extra = dict(metadata)
+        arrays = None
+        if self.reach is not None:
+            arrays = self.reach.state_arrays()
+            metadata["reach"] = self.reach.state_metadata()
+        self.guard.write_file(path, learner.npz_bytes(path, arrays, **metadata))
+
+    def _save_reach_learners(self, folder: Path, learner: Learner) -> None:
+        """After a reach task: weights.npz again, with what the reach learners know now."""
+        extra = dict(self._weights_extra)
+        extra.setdefault("subject", self.subject)
+        extra.setdefault("session", folder.name)
+        self._save_weights(folder, learner, **extra)
 
     def _keep_interrupted_trial(
         self, rig: Rig, result: SessionResult, task: TaskSpec, stem: Path
@@ -862,14 +885,24 @@ class Session:
         unwritten = set(result.unwritten)
         # done: complete, and that complete table is on disk (rows_on_disk at the end)
         done = {t.task for t in result.trials if t.complete and t.disk_complete}
+        from xrm_teleop.experiment.reach_run import reach_warmed_up
+
         weights = result.folder / "weights.npz"
         if TASK_TRAINING in done and (weights in unwritten or not weights.exists()):
             done.discard(TASK_TRAINING)  # its weights never reached the disk: train again
+        saved = None if weights in unwritten else weights
+        if TASK_REACH_TRAINING in done and not reach_warmed_up(saved):
+            done.discard(TASK_REACH_TRAINING)  # what it learned never reached the disk
         order = [t.kind for t in self._task_order(check=False)]
         todo = [kind for kind in order if kind not in done]
         has_weights = weights.exists() or bool(self.options.weights)
         if TASK_PREDICTIVE in todo and TASK_TRAINING not in todo and not has_weights:
             todo = [kind for kind in order if kind in {*todo, TASK_TRAINING}]
+        reach_tests = set(REACH_TEST_TASKS) & set(todo)
+        if reach_tests and TASK_REACH_TRAINING in order and TASK_REACH_TRAINING not in todo:
+            given = Path(self.options.weights) if self.options.weights else None
+            if not (reach_warmed_up(saved) or reach_warmed_up(given)):
+                todo = [kind for kind in order if kind in {*todo, TASK_REACH_TRAINING}]
         return todo
 
     def resume_command(self, result: SessionResult, todo: list[str]) -> str:

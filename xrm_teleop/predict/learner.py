@@ -403,16 +403,29 @@ class Learner:
         """JSON-ready description of the learner, for weights files and trial metadata."""
         return learner_metadata(self.config)
 
-    def npz_bytes(self, path: str | Path = "weights.npz", **metadata: Any) -> bytes:
-        """The ``.npz`` that ``save`` writes, as bytes (``path`` only names it in errors)."""
+    def npz_bytes(
+        self,
+        path: str | Path = "weights.npz",
+        arrays: dict[str, np.ndarray] | None = None,
+        **metadata: Any,
+    ) -> bytes:
+        """The ``.npz`` that ``save`` writes, as bytes (``path`` only names it in errors).
+
+        ``arrays``: more learned state to keep in the same file (e.g. the reach tasks'
+        learners, ``reach_*``); ``read_weights`` ignores them, ``read_arrays`` reads them.
+        """
         meta = self.metadata()
         meta["extra"] = metadata
         try:
             text = json.dumps(meta, allow_nan=False)
         except (TypeError, ValueError) as exc:
             raise DataError(f"{path}: metadata is not JSON-serialisable: {exc}") from None
+        extra = dict(arrays or {})
+        clash = {"weights", "metadata"} & set(extra)
+        if clash:
+            raise ValueError(f"arrays: {', '.join(sorted(clash))} is the learner's own")
         out = io.BytesIO()
-        np.savez(out, weights=self.weights_per_joint, metadata=np.array(text))
+        np.savez(out, weights=self.weights_per_joint, metadata=np.array(text), **extra)
         return out.getvalue()
 
     def save(self, path: str | Path, **metadata: Any) -> Path:
@@ -529,6 +542,19 @@ def read_weights(path: str | Path) -> tuple[np.ndarray, dict[str, Any]]:
     if not isinstance(extra, dict):
         raise DataError(f"{path}: weights metadata 'extra' is not a JSON object{damaged}")
     return weights, meta
+
+
+def read_arrays(path: str | Path, prefix: str) -> dict[str, np.ndarray]:
+    """The arrays named ``prefix*`` that a weights file carries besides the learner's (empty
+    if it has none); DataError naming the file if it cannot be read."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: np.array(data[k]) for k in data.files if k.startswith(prefix)}
+    except FileNotFoundError:
+        raise DataError(f"{path}: weights file not found") from None
+    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise DataError(f"{path}: not a learner weights file ({exc})") from None
 
 
 # --- recomputing from a trial table ---

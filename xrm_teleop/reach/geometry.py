@@ -171,6 +171,26 @@ def body_points(q, geom: ArmGeometry) -> list[tuple[float, float, float]]:
     return out
 
 
+def outer_edge(q, geom: ArmGeometry) -> tuple[float, tuple[float, ...]]:
+    """The arm's lateral extent: ``(edge_v, rates)``. ``edge_v`` (m) is the outer edge of
+    whichever part (a servo body or the pad) reaches furthest to either side; ``rates[j]``
+    (m/rad) is how fast joint ``j`` turning CCW moves that edge across the box (0 for the
+    joints beyond that part). Needs the arm only, not where the walls are."""
+    frames = joint_frames(q, geom)
+    best: tuple[float, int, float] | None = None
+    for link, along, radius in geom.bodies:
+        u, v, h = frames[link]
+        pu, pv = u + along * math.cos(h), v + along * math.sin(h)
+        edge = pv + radius if pv >= 0.0 else pv - radius
+        if best is None or abs(edge) > abs(best[0]):
+            best = (edge, link, pu)
+    assert best is not None  # arm_geometry always finds the pad
+    edge, link, pu = best
+    # turning joint j by d(theta) moves a point by d(theta) x (its offset from joint j)
+    rates = tuple(pu - frames[j][0] if j <= link else 0.0 for j in range(N_JOINTS))
+    return edge, rates
+
+
 def wall_clearance(q, geom: ArmGeometry) -> float:
     """Smallest gap (m) between any part and a side wall; < 0 means it is in the wall."""
     return min(geom.wall_v - abs(v) - r for _, v, r in body_points(q, geom))

@@ -103,6 +103,8 @@ class ReachOperator:
         self.clearance_m = max(0.005, self.p.vision_noise_sd_rad * self.geom.reach)
         self.switch_flicks = 0  # flicks made (for tests)
         self.whole_arm = False  # after a stall: it watches every part of the arm
+        # moves (joint, direction) it saw stall for the target on show: not tried again
+        self.stalled: set[tuple[int, int]] = set()
         self.plans: list[Plan] = []
 
     # -- perception --
@@ -127,6 +129,7 @@ class ReachOperator:
             self.react_at = now_s + self.s.sample_reaction_time()
             self.hold_until = math.inf
             self.whole_arm = False
+            self.stalled = set()
 
     def _forget_looks(self, joint: int) -> None:
         """The joint moved: its earlier looks say nothing about where it is now."""
@@ -173,7 +176,12 @@ class ReachOperator:
             return 0.0, 0.0
         # hold
         if now_s + TIME_SLACK_S >= self.hold_until:
-            self.phase = "plan"  # the target stayed: look again and correct
+            # the target stayed: look again (fresh looks of every joint: a held joint may have
+            # been pushed aside by a wall since it was last seen moving), then correct
+            for j in range(N):
+                self._forget_looks(j)
+            self.phase = "settle"
+            self.settle_until = now_s + LOOKS_FOR_STALL * self.dt
             self.hold_until = math.inf
         return 0.0, 0.0
 
@@ -213,7 +221,7 @@ class ReachOperator:
                 math.atan2(point[1] - jv, point[0] - ju) - math.atan2(pad[1] - jv, pad[0] - ju)
             )
             goal = q[j] + delta
-            if self._path_clear(q, [(j, goal)]):
+            if not self._stalled_before(q, j, goal) and self._path_clear(q, [(j, goal)]):
                 plan = Plan(j, goal, abs(delta), (j,))
                 if best is None or plan.cost < best.cost:
                     best = plan
@@ -232,6 +240,8 @@ class ReachOperator:
                     for first, second in (order, order[::-1]):
                         moves = [(first, q[first] + (da if first == a else db))]
                         moves.append((second, q[second] + (db if second == b else da)))
+                        if self._stalled_before(q, *moves[0]):
+                            continue
                         if self._path_clear(q, moves):
                             best = Plan(first, moves[0][1], cost, (first, second))
                             break
@@ -241,6 +251,9 @@ class ReachOperator:
         return best
 
     def _nearest_single(self, q, point) -> Plan:
+        """No clean plan: the joint whose arc passes nearest the target, as far as its limits
+        let it go; if every such move is blocked by a limit, straighten the most bent joint
+        (a fresh start from a less folded arm)."""
         frames = joint_frames(q, self.geom)
         pad = frames[-1]
         choices = []
@@ -251,9 +264,25 @@ class ReachOperator:
             delta = wrap(
                 math.atan2(point[1] - jv, point[0] - ju) - math.atan2(pad[1] - jv, pad[0] - ju)
             )
-            choices.append((abs(reach - dist), abs(delta), j, q[j] + delta))
-        _, cost, j, goal = min(choices)
-        return Plan(j, goal, cost, (j,))
+            goal = min(JOINT_LIMIT_RAD, max(-JOINT_LIMIT_RAD, q[j] + delta))
+            if abs(goal - q[j]) <= self.p.vision_noise_sd_rad:  # no move it could see happen
+                continue
+            if not self._stalled_before(q, j, goal):
+                choices.append((abs(reach - dist), abs(goal - q[j]), j, goal))
+        if choices:
+            _, cost, j, goal = min(choices)
+            return Plan(j, goal, cost, (j,))
+        bent = [i for i in range(1, N) if not self._stalled_before(q, i, 0.0)]
+        if not bent:
+            self.stalled = set()  # everything stalled: start afresh
+            bent = list(range(1, N))
+        j = max(bent, key=lambda i: abs(q[i]))
+        return Plan(j, 0.0, abs(q[j]), (j,))
+
+    def _stalled_before(self, q, joint: int, goal: float) -> bool:
+        """It saw ``joint`` stall moving this way for the target on show: people do not push
+        the same way into an obstacle again and again, they try another move."""
+        return (joint, 1 if goal > q[joint] else -1) in self.stalled
 
     def _path_clear(self, q, moves) -> bool:
         """Every posture along the one-joint-at-a-time moves keeps its clearance (less where
@@ -336,6 +365,7 @@ class ReachOperator:
                 # from now on, for this target, it looks at the whole arm, not the pad only
                 self.stop_at = now_s + self.s.sample_reaction_time()
                 self.whole_arm = True
+                self.stalled.add((j, self.move_sign))
         done = (plan.goal_rad - self.belief) * self.move_sign <= 0.0
         if done or now_s + TIME_SLACK_S >= self.stop_at:
             self.phase = "settle"

@@ -6,12 +6,29 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from xrm_teleop.cli.args import arm_spec, whole
+from xrm_teleop.devices.arm.config import SDK_BAUD_RATES as BAUD_RATES
 from xrm_teleop.errors import ConfigError
+
+
+def baud(value: str) -> int:
+    """A bus rate both an AX servo and dynamixel-sdk can use."""
+    rate = whole(min(BAUD_RATES), max(BAUD_RATES), "baud")(value)
+    if rate not in BAUD_RATES:
+        raise argparse.ArgumentTypeError(
+            f"{rate} is not a rate both an AX servo and dynamixel-sdk can use "
+            f"({', '.join(map(str, BAUD_RATES))})"
+        )
+    return rate
+
+
+baud.choices = BAUD_RATES  # type: ignore[attr-defined]
 
 
 def add_arm_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--arm",
+        type=arm_spec,
         default="sim",
         metavar="sim|dxl:PORT",
         help="sim: the simulated XRM (default); dxl:PORT: a real XRM on a Dynamixel Protocol 1.0 "
@@ -20,7 +37,7 @@ def add_arm_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--baud",
-        type=int,
+        type=baud,
         default=None,
         help="bus rate for --arm dxl (default: the rig file's [arm] baud, else 1,000,000)",
     )
@@ -82,21 +99,28 @@ def run_arm_calibration(args: argparse.Namespace, rig_path: Path | None) -> int:
 
     if wants_check(args):
         return run_check(args, rig_path)
+    from xrm_teleop.devices.arm.bus import open_bus
+
     config = arm_config(args, rig_path)
-    print(
-        f"Torque goes OFF on every joint. For the next {args.range_seconds:g} s move each joint "
-        "by hand through its whole free travel (stop short of cables and hard stops).",
-        flush=True,
-    )
-    time.sleep(2.0)
-    live = sys.stdout.isatty()
+    # the port first: a wrong one is said at once, not after the person was told to get ready
+    bus, _ = open_bus(config.port, config.baud, config.latency_timer_ms)
+    try:
+        print(
+            f"Torque goes OFF on every joint. For the next {args.range_seconds:g} s move each "
+            "joint by hand through its whole free travel (stop short of cables and hard stops).",
+            flush=True,
+        )
+        time.sleep(2.0)
+        live = sys.stdout.isatty()
 
-    def show(positions: list[int]) -> None:
-        if live:
-            cells = "  ".join(f"{j} {p:4d}" for j, p in zip(JOINTS, positions))
-            print(f"\r{cells}", end="", flush=True)
+        def show(positions: list[int]) -> None:
+            if live:
+                cells = "  ".join(f"{j} {p:4d}" for j, p in zip(JOINTS, positions))
+                print(f"\r{cells}", end="", flush=True)
 
-    capture = capture_ranges(config, args.range_seconds, on_sample=show)
+        capture = capture_ranges(config, args.range_seconds, bus=bus, on_sample=show)
+    finally:
+        bus.close()
     if live:
         print()
     print(f"{capture.samples} samples; seen (raw Present Position):")

@@ -189,6 +189,7 @@ class ReachOperator:
     def _plan(self, now_s: float) -> tuple[float, float]:
         q = self.estimate()
         target = self.target
+        assert target is not None  # step() plans only towards a target it has
         pad = tip(q, self.geom)
         error = math.hypot(pad[0] - target.u, pad[1] - target.v)
         if error <= ACCEPT_FRACTION * target.tolerance_m:
@@ -335,6 +336,7 @@ class ReachOperator:
     # -- moving one joint --
     def _start_move(self, q) -> None:
         plan = self.plan
+        assert plan is not None  # a move follows the plan it was chosen by
         j = plan.joint
         self.phase = "move"
         self.belief = q[j]
@@ -348,6 +350,7 @@ class ReachOperator:
 
     def _move(self, now_s: float) -> tuple[float, float]:
         plan = self.plan
+        assert plan is not None  # a move follows the plan it was chosen by
         j = plan.joint
         # efference copy: the thumb's own (lagged) intent, the believed gain, the stroke's
         # timing error (the same dead reckoning as the blind tasks)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
 from xrm_teleop import stops
-from xrm_teleop.config import check
+from xrm_teleop.config import check, check_limits
 from xrm_teleop.devices.inputs.gamepad import Joystick
 from xrm_teleop.errors import DeviceError
 from xrm_teleop.events import EventLog
@@ -47,6 +47,7 @@ class RumbleConfig:
             "must be > 0 and < duration_ms so the effect never lapses",
         )
         check(0.0 < self.gain <= 1.0, "gain", "must be in (0, 1]")
+        check_limits(self)  # every number within its range (xrm_teleop/limits.py)
 
 
 class PadSource(Protocol):
@@ -140,8 +141,9 @@ class RumbleRenderer:
             return
         self._warned = True
         name = "gamepad"
+        pad = self.joystick
         with contextlib.suppress(Exception):
-            name = self.joystick.get_name()
+            name = pad.get_name() if pad is not None else name
         self._events.emit(
             "warning",
             f"rumble: {name!r} does not rumble (SDL reports no support); its tactor cues are "

@@ -91,8 +91,9 @@ class ReachMeasures:
 
 def arm_load(columns: Mapping[str, np.ndarray]) -> np.ndarray:
     """Each tick's four servo Present Load magnitudes (bits 0-9) summed, raw units."""
-    return sum(
-        np.asarray(columns[f"{j}_load"], dtype=np.int64) & MAGNITUDE_MASK for j in JOINTS
+    return np.sum(
+        [np.asarray(columns[f"{j}_load"], dtype=np.int64) & MAGNITUDE_MASK for j in JOINTS],
+        axis=0,
     )
 
 

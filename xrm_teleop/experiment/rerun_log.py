@@ -54,6 +54,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import urlparse
 
 import numpy as np
@@ -64,6 +65,9 @@ from xrm_teleop.events import WARNING_KINDS, Event
 from xrm_teleop.signals import JOINTS, TACTORS
 from xrm_teleop.sim.servo import RAD_PER_UNIT, is_cw, magnitude
 from xrm_teleop.trial_table import ColumnBuffer, json_default
+
+if TYPE_CHECKING:
+    from xrm_teleop.reach.targets import TargetTracker
 
 APPLICATION_ID = "xrm_teleop"
 # rerun's flush() waits forever by default, also for a file writer that has died (ENOSPC);
@@ -220,7 +224,7 @@ class RerunTrialLog:
         self._joints = joints
         self._static = (arm_urdf, box_urdf, metadata)
         self._reach = "reach" in metadata  # a reach task: draw its targets and the fingertip
-        self._trackers: dict[int, object] = {}  # per stream: the targets replayed so far
+        self._trackers: dict[int, TargetTracker] = {}  # per stream: the targets replayed
         if self._reach:
             from xrm_teleop.reach.geometry import arm_geometry
 

@@ -421,12 +421,13 @@ class Learner:
             text = json.dumps(meta, allow_nan=False)
         except (TypeError, ValueError) as exc:
             raise DataError(f"{path}: metadata is not JSON-serialisable: {exc}") from None
-        extra = dict(arrays or {})
-        clash = {"weights", "metadata"} & set(extra)
+        named: dict[str, Any] = {"weights": self.weights_per_joint, "metadata": np.array(text)}
+        clash = set(named) & set(arrays or {})
         if clash:
             raise ValueError(f"arrays: {', '.join(sorted(clash))} is the learner's own")
+        named.update(arrays or {})
         out = io.BytesIO()
-        np.savez(out, weights=self.weights_per_joint, metadata=np.array(text), **extra)
+        np.savez(out, **named)
         return out.getvalue()
 
     def save(self, path: str | Path, **metadata: Any) -> Path:

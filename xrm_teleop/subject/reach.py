@@ -103,8 +103,10 @@ class ReachOperator:
         self.clearance_m = max(0.005, self.p.vision_noise_sd_rad * self.geom.reach)
         self.switch_flicks = 0  # flicks made (for tests)
         self.whole_arm = False  # after a stall: it watches every part of the arm
-        # moves (joint, direction) it saw stall for the target on show: not tried again
+        # moves (joint, direction) that stalled twice running for the target on show without
+        # bringing the pad closer: not tried again for it; and the last stall seen
         self.stalled: set[tuple[int, int]] = set()
+        self._last_stall: tuple[int, int, float] | None = None  # joint, direction, error m
         self.plans: list[Plan] = []
 
     # -- perception --
@@ -130,6 +132,7 @@ class ReachOperator:
             self.hold_until = math.inf
             self.whole_arm = False
             self.stalled = set()
+            self._last_stall = None
 
     def _forget_looks(self, joint: int) -> None:
         """The joint moved: its earlier looks say nothing about where it is now."""
@@ -281,9 +284,26 @@ class ReachOperator:
         return Plan(j, 0.0, abs(q[j]), (j,))
 
     def _stalled_before(self, q, joint: int, goal: float) -> bool:
-        """It saw ``joint`` stall moving this way for the target on show: people do not push
-        the same way into an obstacle again and again, they try another move."""
+        """This move stalled twice running for the target on show, the second time no nearer
+        the target: people do not push the same way into an obstacle again and again."""
         return (joint, 1 if goal > q[joint] else -1) in self.stalled
+
+    def _note_stall(self, joint: int, sign: int) -> None:
+        target = self.target
+        if target is None:
+            return
+        q = list(self.estimate())
+        recent = self._recent[joint]
+        if recent:  # the moving joint: where its last looks put it, not their whole-move mean
+            q[joint] = sum(recent) / len(recent)
+        u, v = tip(q, self.geom)
+        error = math.hypot(u - target.u, v - target.v)
+        last = self._last_stall
+        # the same push again, no nearer by half the tolerance (the accuracy it aims for)
+        nearer = last is not None and error <= last[2] - ACCEPT_FRACTION * target.tolerance_m
+        if last is not None and last[:2] == (joint, sign) and not nearer:
+            self.stalled.add((joint, sign))
+        self._last_stall = (joint, sign, error)
 
     def _path_clear(self, q, moves) -> bool:
         """Every posture along the one-joint-at-a-time moves keeps its clearance (less where
@@ -368,7 +388,7 @@ class ReachOperator:
                 # from now on, for this target, it looks at the whole arm, not the pad only
                 self.stop_at = now_s + self.s.sample_reaction_time()
                 self.whole_arm = True
-                self.stalled.add((j, self.move_sign))
+                self._note_stall(j, self.move_sign)
         done = (plan.goal_rad - self.belief) * self.move_sign <= 0.0
         if done or now_s + TIME_SLACK_S >= self.stop_at:
             self.phase = "settle"

@@ -175,6 +175,16 @@ def test_shared_control_slows_only_commands_towards_a_forecast_impact():
     # in the middle of the box nothing is forecast: untouched both ways
     assist.observe(JointCommand(0, 0.0), _readings(START_POSTURE))
     assert assist.speed_factor(0, 0.5) == 1.0 and assist.speed_factor(0, -0.5) == 1.0
+    # the arm already meets the wall (its load above the onset): the command passes
+    assist.observe(JointCommand(0, 0.2), _readings(_near_left_wall(), (150, 20, 10, 10)))
+    assert assist.state.in_contact
+    assert controller.step(StickSample(1.0, 0.0)).velocity_rad_s == pytest.approx(1.0)
+    # ... as it does when the joint is held still against a command for 0.25 s
+    assist.observe(JointCommand(0, 0.0), _readings(_near_left_wall()))
+    assert not assist.state.in_contact
+    for _ in range(6):
+        assist.observe(JointCommand(0, 0.3), _readings(_near_left_wall()))
+    assert assist.state.in_contact and assist.speed_factor(0, 0.5) == 1.0
     # autonomy 0 (the reach task): never slowed, even into the wall
     assist.begin_task(adaptive=False, autonomy=0.0, learn_load=False)
     assist.observe(JointCommand(0, 0.0), _readings(_near_left_wall()))

@@ -88,8 +88,8 @@ def reach_lines(reach, task) -> list[tuple[str, str]]:
     mode = "adaptive list" if reach.assist.adaptive else "fixed list"
     if reach.assist.autonomy > 0:
         mode += f", shared control: speed x{state.speed_factor:.2f}"
-        if state.blocked:
-            mode += " (held by a wall: not slowed)"
+        if state.in_contact:
+            mode += " (meeting a wall: not slowed)"
     order = ""
     if reach.assist.adaptive and state.order:
         order = " · next: " + " > ".join(JOINTS[j] for j in state.order[:3])

@@ -21,7 +21,11 @@ are, and a forecast on the fingertip alone misses the servo bodies that hit them
 motion the operator *commands*: the active joint's velocity carried to the edge's lateral
 velocity. Only a command towards a forecast impact is slowed; a command away from a wall, or
 along it, reads the low forecast of that motion and passes untouched, so the operator keeps
-full control everywhere except on the way into a wall. The command is scaled by
+full control everywhere except on the way into a wall; and once the arm meets the wall (its
+summed load above the onset, or the active joint held still against the command) the
+command passes too: the impact is no longer ahead, and slowing then only kept the operator
+pressed against the wall longer (measured: a 20 s slow slide along a wall at ~150 load). The
+command is scaled by
 ``1 - autonomy * (1 - min_speed_fraction) * ramp``, where ``ramp`` rises from 0 at the onset
 to 1 at twice the onset. The onset is the **free-motion envelope** of the summed load,
 calibrated from the reach warm-up (``calibrate``): the median plus four robust sds of its
@@ -72,7 +76,9 @@ class AssistState:
     speed_factor: float = 1.0
     commanded_forecast: float = 0.0  # the forecast for the commanded motion (load units)
     order: tuple[int, ...] = ()  # the switch list of the run in progress
-    blocked: bool = False  # the active joint is held still against its command (a wall)
+    # the arm meets something now: the active joint held still against its command, or the
+    # summed load above the free-motion envelope (shared control then stands back)
+    in_contact: bool = False
 
 
 class JointUsePredictor:
@@ -276,9 +282,9 @@ class ControlAssist:
     def speed_factor(self, joint: int, velocity_rad_s: float) -> float:
         if self.autonomy <= 0.0 or self.onset is None or self._edge is None:
             return 1.0
-        if self.state.blocked and joint == self._recent[-1][0]:
-            # held against a wall already: the forecast impact is here, slowing the push
-            # further would only pin the operator there (they could not slide along it)
+        if self.state.in_contact:
+            # the forecast impact is here already: slowing now would not soften it, only
+            # hold the operator against the wall longer (sliding along it, or pinned there)
             return 1.0
         direction = self.commanded_direction(joint, velocity_rad_s)
         p = self.load.value(self._edge[0], direction)
@@ -315,7 +321,8 @@ class ControlAssist:
             speed_factor=st.speed_factor,
             commanded_forecast=st.commanded_forecast,
             order=st.order,
-            blocked=self._blocked(active, command.velocity_rad_s, readings.position[active]),
+            in_contact=self._blocked(active, command.velocity_rad_s, readings.position[active])
+            or (self.onset is not None and total > self.onset),
         )
 
     def note_speed(self, factor: float) -> None:

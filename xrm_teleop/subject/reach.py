@@ -200,6 +200,7 @@ class ReachOperator:
             self.hold_until = now_s + target.hold_s + self.s.sample_reaction_time()
             return 0.0, 0.0
         plan = self.choose_plan(q, (target.u, target.v))
+        self.stalled = set()  # a blocked push is left out of one plan: then it may try again
         self.plan = plan
         self.plans.append(plan)
         if plan.joint == self.active:

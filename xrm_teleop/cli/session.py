@@ -24,7 +24,7 @@ from xrm_teleop.cli.args import (
 from xrm_teleop.cli.arm_option import add_arm_arguments, run_check, wants_check
 from xrm_teleop.experiment.rerun_log import LiveTarget
 from xrm_teleop.experiment.session import SessionOptions, run_session
-from xrm_teleop.paper import TASKS
+from xrm_teleop.paper import ALL_TASKS
 from xrm_teleop.reading import MAX_TOML_BYTES, MAX_WEIGHTS_BYTES  # noqa: F401
 
 
@@ -76,8 +76,8 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument(
         "--tasks",
-        type=listed(one_of(TASKS), "task kinds"),
-        help=f"run only these task kinds, comma separated (e.g. to resume): {', '.join(TASKS)}",
+        type=listed(one_of(ALL_TASKS), "task kinds"),
+        help=f"run only these task kinds, comma separated (e.g. to resume): {', '.join(ALL_TASKS)}",
     )
     parser.add_argument(
         "--weights",

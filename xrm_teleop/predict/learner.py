@@ -510,6 +510,10 @@ def check_layout(saved: LearnerConfig, wanted: LearnerConfig, where: str) -> Non
 # before anything is loaded, so a hostile file (a "zip bomb" declaring an array of 1e12
 # elements, a complex or object dtype) is refused without allocating it.
 _NPZ_MEMBERS = ("weights.npy", "metadata.npy")
+# More learned state a session keeps in its weights file (``npz_bytes(arrays=...)``): members
+# named with one of these prefixes, real floats, at most this many values each.
+EXTRA_ARRAY_PREFIXES = ("reach_",)
+MAX_EXTRA_VALUES = 1 << 16
 MAX_FEATURES = 65536 * N_DIRECTIONS + 1  # the largest layout LearnerConfig allows
 MAX_METADATA_CHARS = 1 << 20  # the metadata JSON is ~1 kB; room for callers' extra data
 
@@ -529,18 +533,32 @@ def _array_header(zf: zipfile.ZipFile, name: str) -> tuple[tuple[int, ...], np.d
 
 
 def _check_npz_headers(path: Path, damaged: str) -> None:
-    """DataError naming ``path`` unless it holds just the two arrays ``Learner.save`` writes,
-    of sane shapes and real dtypes."""
+    """DataError naming ``path`` unless it holds the two arrays ``Learner.save`` writes (and
+    at most a session's extra learned arrays, ``EXTRA_ARRAY_PREFIXES``), of sane shapes and
+    real dtypes."""
     try:
         with zipfile.ZipFile(path) as zf:
             names = sorted(zf.namelist())
-            if names != sorted(_NPZ_MEMBERS):
+            extra = [n for n in names if n not in _NPZ_MEMBERS]
+            if not set(_NPZ_MEMBERS) <= set(names) or not all(
+                n.startswith(EXTRA_ARRAY_PREFIXES) and n.endswith(".npy") for n in extra
+            ):
                 raise DataError(
                     f"{path}: not a learner weights file (it holds {', '.join(names) or 'nothing'}"
                     f", not {' and '.join(_NPZ_MEMBERS)}){damaged}"
                 )
             w_shape, w_dtype, w_bytes = _array_header(zf, "weights.npy")
             m_shape, m_dtype, m_bytes = _array_header(zf, "metadata.npy")
+            for name in extra:
+                shape, dtype, size = _array_header(zf, name)
+                values = int(np.prod(shape)) if shape else 1
+                if dtype.kind != "f" or dtype.itemsize > 8 or values > MAX_EXTRA_VALUES:
+                    raise DataError(
+                        f"{path}: {name} is a {dtype} array of shape {shape}, not the learned "
+                        f"state a session saves{damaged}"
+                    )
+                if size > values * dtype.itemsize + 4096:
+                    raise DataError(f"{path}: {name} declares {size} bytes for shape {shape}")
     except DataError:
         raise
     except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, TypeError) as exc:
@@ -640,8 +658,10 @@ def read_weights(path: str | Path) -> tuple[np.ndarray, dict[str, Any]]:
 
 def read_arrays(path: str | Path, prefix: str) -> dict[str, np.ndarray]:
     """The arrays named ``prefix*`` that a weights file carries besides the learner's (empty
-    if it has none); DataError naming the file if it cannot be read."""
+    if it has none); DataError naming the file if it cannot be read. ``read_weights``'
+    checks run first, so a hostile file is refused before anything is loaded."""
     path = Path(path)
+    read_weights(path)
     try:
         with np.load(path, allow_pickle=False) as data:
             return {k: np.array(data[k]) for k in data.files if k.startswith(prefix)}

@@ -35,12 +35,13 @@ WANTED_COLUMNS: tuple[str, ...] = (
     "tactor_shoulder",
     "contact",
     "input_ok",
-    # the reach tasks' measures (analysis/reach.py): every joint, and the switches
+    # the reach tasks' measures (analysis/reach.py): every joint, the switches, the command
     *(f"{j}_{what}" for j in ("elbow", "wrist", "hand") for what in ("position", "load")),
     "shoulder_load",
     "switched",
     "stick_buttons",  # the user's signal presses (analysis/cue_timing.py)
     *TUNED_COLUMN_NAMES,  # tuned trials only
+    "command_velocity",
 )
 REQUIRED_COLUMNS: tuple[str, ...] = ("shoulder_position", "shoulder_load_magnitude")
 

@@ -101,6 +101,8 @@ class TrialMetrics:
     lead_error_s: float = NAN  # |median_cue_lead_s - preferred_lead_s|
     converged_s: float = NAN
     signals_to_converge: float = NAN
+    impact_load: float = NAN  # the four servos' load above the free-motion envelope
+    contact_load: float = NAN  # the four servos' load on ground-truth contact ticks
 
     @property
     def bin_fraction(self) -> np.ndarray:
@@ -336,6 +338,8 @@ def trial_metrics(trial: Trial, config: MetricsConfig | None = None) -> TrialMet
             metrics.switches_per_target = reach.switches_per_target
             metrics.time_per_target_s = reach.time_per_target_s
             metrics.summed_load = reach.summed_load
+            metrics.impact_load = reach.impact_load
+            metrics.contact_load = reach.contact_load
     return metrics
 
 

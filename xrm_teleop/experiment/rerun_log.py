@@ -38,6 +38,10 @@ rerun entity tree (stage names, as in the loop)::
     /reach/target, /reach/fingertip   a reach task's target on show (from its target_shown
                                events) and the fingertip pad (forward kinematics of Present
                                Position), in the 3D view
+    /reach/distance_cm         the fingertip's distance from the target on show, and its
+                               tolerance (the targets replayed from the metadata's list)
+    /reach/speed_percent       shared control's speed factor: command_velocity over what the
+                               stick alone asked for, % (100 outside reach_shared)
     /events                    TextLog of every EventLog event (feedback signals included)
 """
 
@@ -55,7 +59,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlparse
 
 import numpy as np
@@ -67,6 +71,9 @@ from xrm_teleop.paper import FEEDBACK_TUNED
 from xrm_teleop.signals import JOINTS, TACTORS
 from xrm_teleop.sim.servo import RAD_PER_UNIT, is_cw, magnitude
 from xrm_teleop.trial_table import ColumnBuffer, json_default
+
+if TYPE_CHECKING:
+    from xrm_teleop.reach.targets import TargetTracker
 
 APPLICATION_ID = "xrm_teleop"
 # rerun's flush() waits forever by default, also for a file writer that has died (ENOSPC);
@@ -168,6 +175,7 @@ _SENT_COLUMNS = (
     "cumulant",
     *(f"tactor_{t}" for t in TACTORS),
     "contact",
+    "command_velocity",
 )
 # a tuned trial's extra columns (trial_table.TUNING_COLUMNS), sent as /tuning/...
 _TUNED_COLUMNS = ("feedback_signal", "tuned_gamma", "tuned_threshold", "tuned_forecast")
@@ -278,11 +286,13 @@ class RerunTrialLog:
         self._joints = joints
         self._static = (arm_urdf, box_urdf, metadata)
         self._reach = "reach" in metadata  # a reach task: draw its targets and the fingertip
+        self._trackers: dict[int, TargetTracker] = {}  # per stream: the targets replayed
         if self._reach:
             from xrm_teleop.reach.geometry import arm_geometry
 
             self._geom = arm_geometry(urdf_dir)
-        blueprint = trial_blueprint(self.tuned)
+            self._reach_meta = metadata
+        blueprint = trial_blueprint(self.tuned, reach=self._reach)
         rec = self._new_stream()
         rec.save(path, default_blueprint=blueprint)
         self.rec = rec
@@ -381,6 +391,16 @@ class RerunTrialLog:
                         marker_sizes=[4.0],
                     ),
                 }
+            )
+        if self._reach:
+            styles["/reach/distance_cm"] = rr.SeriesLines(
+                names=["fingertip to target, cm", "target tolerance, cm"],
+                colors=[(30, 150, 50), (150, 150, 150)],
+                widths=[1.5, 0.75],
+            )
+            styles["/reach/speed_percent"] = rr.SeriesLines(
+                names=["shared control: speed, % of the stick's"],
+                colors=[(200, 60, 160)],
             )
         for name in self.thresholds:
             active = name in self.active
@@ -505,6 +525,7 @@ class RerunTrialLog:
                 rec.send_columns(f"/arm/joints/{name}", index, transforms)
             if self._reach:
                 self._send_fingertip(rec, index, col)
+                self._send_reach_series(rec, index, col)
             if self.thresholds:
                 # two points per batch draw the (constant) threshold as a line
                 ends = [0, len(ticks) - 1]
@@ -549,6 +570,44 @@ class RerunTrialLog:
             index,
             rr.Points3D.columns(positions=xyz).partition([1] * len(xyz)),
         )
+
+    def _send_reach_series(self, rec, index, col: dict[str, np.ndarray]) -> None:
+        """The fingertip's distance from the target on show (cm, with the tolerance) and
+        shared control's speed factor (% of what the stick asked for; gaps when it asked for
+        nothing), from the same columns the analysis reads."""
+        from xrm_teleop.reach.targets import TargetTracker, targets_from_metadata
+        from xrm_teleop.sim.controller import scaled_deadzone
+
+        rr = self._rr
+        meta = self._reach_meta
+        tracker = self._trackers.get(id(rec))
+        if tracker is None:
+            targets = targets_from_metadata(meta)
+            period = float(meta.get("period_s", 0.05))
+            tracker = TargetTracker(targets, period, self._geom)
+            tracker.start()
+            self._trackers[id(rec)] = tracker
+        positions = np.column_stack([col[f"{j}_position"] for j in JOINTS]).tolist()
+        distance, tolerance = [], []
+        for tick, row in zip(col["tick"].tolist(), positions, strict=True):
+            target = tracker.current
+            tracker.step(row, tick)
+            distance.append(tracker.distance_m * 100.0 if target is not None else np.nan)
+            tolerance.append(target.tolerance_m * 100.0 if target is not None else np.nan)
+        rec.send_columns(
+            "/reach/distance_cm",
+            index,
+            rr.Scalars.columns(scalars=np.column_stack((distance, tolerance))),
+        )
+        reach = meta.get("reach") or {}
+        top = float(reach.get("max_speed_rad_s", 1.0))
+        dz = float(meta.get("controller_deadzone", 0.1))
+        sign = -1.0 if reach.get("invert_x") else 1.0
+        asked = np.array([scaled_deadzone(sign * x, dz) * top for x in col["stick_x"].tolist()])
+        got = np.asarray(col["command_velocity"], dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            factor = np.where((asked != 0.0) & (got != 0.0), 100.0 * got / asked, np.nan)
+        rec.send_columns("/reach/speed_percent", index, rr.Scalars.columns(scalars=factor))
 
     def _send_targets(self, rec, events: list[Event]) -> None:
         rr = self._rr
@@ -619,12 +678,15 @@ class RerunTrialLog:
         threading.Thread(target=rec.disconnect, name="rerun-live-close", daemon=True).start()
 
 
-def trial_blueprint(tuned: bool = False):
+def trial_blueprint(tuned: bool = False, reach: bool = False):
     """3D arm and box beside load / prediction / tactor panels, with the event log below.
 
     The same for every trial: the viewer keeps one blueprint per application, so a layout
     naming one trial's threshold entities would hide another trial's (``/thresholds/**``
-    takes whichever the trial has). A tuned trial adds two panels (``/tuning/...``).
+    takes whichever the trial has). A tuned trial adds two panels (``/tuning/...``). A reach
+    trial's adds one panel (the fingertip's distance from the target, shared control's speed
+    factor), a superset: opened beside a paper trial, whichever blueprint the viewer keeps
+    shows both.
     """
     import rerun.blueprint as rrb
 
@@ -636,7 +698,8 @@ def trial_blueprint(tuned: bool = False):
             "/workspace/**",
             "/tf_roots/**",
             "/arm/joints/**",
-            "/reach/**",
+            "/reach/target",
+            "/reach/fingertip",
             "- /xrm/collision_geometries/**",
             "- /workspace/collision_geometries/**",
         ],
@@ -667,6 +730,16 @@ def trial_blueprint(tuned: bool = False):
                 ),
             ]
             if tuned
+            else []
+        ),
+        *(
+            [
+                rrb.TimeSeriesView(
+                    name="reach: fingertip to target (cm), shared-control speed (%)",
+                    contents=["/reach/distance_cm", "/reach/speed_percent"],
+                )
+            ]
+            if reach
             else []
         ),
     )

@@ -103,6 +103,10 @@ class ReachOperator:
         self.clearance_m = max(0.005, self.p.vision_noise_sd_rad * self.geom.reach)
         self.switch_flicks = 0  # flicks made (for tests)
         self.whole_arm = False  # after a stall: it watches every part of the arm
+        # moves (joint, direction) that stalled twice running for the target on show without
+        # bringing the pad closer: not tried again for it; and the last stall seen
+        self.stalled: set[tuple[int, int]] = set()
+        self._last_stall: tuple[int, int, float] | None = None  # joint, direction, error m
         self.plans: list[Plan] = []
 
     # -- perception --
@@ -127,6 +131,8 @@ class ReachOperator:
             self.react_at = now_s + self.s.sample_reaction_time()
             self.hold_until = math.inf
             self.whole_arm = False
+            self.stalled = set()
+            self._last_stall = None
 
     def _forget_looks(self, joint: int) -> None:
         """The joint moved: its earlier looks say nothing about where it is now."""
@@ -173,7 +179,12 @@ class ReachOperator:
             return 0.0, 0.0
         # hold
         if now_s + TIME_SLACK_S >= self.hold_until:
-            self.phase = "plan"  # the target stayed: look again and correct
+            # the target stayed: look again (fresh looks of every joint: a held joint may have
+            # been pushed aside by a wall since it was last seen moving), then correct
+            for j in range(N):
+                self._forget_looks(j)
+            self.phase = "settle"
+            self.settle_until = now_s + LOOKS_FOR_STALL * self.dt
             self.hold_until = math.inf
         return 0.0, 0.0
 
@@ -189,6 +200,7 @@ class ReachOperator:
             self.hold_until = now_s + target.hold_s + self.s.sample_reaction_time()
             return 0.0, 0.0
         plan = self.choose_plan(q, (target.u, target.v))
+        self.stalled = set()  # a blocked push is left out of one plan: then it may try again
         self.plan = plan
         self.plans.append(plan)
         if plan.joint == self.active:
@@ -214,7 +226,7 @@ class ReachOperator:
                 math.atan2(point[1] - jv, point[0] - ju) - math.atan2(pad[1] - jv, pad[0] - ju)
             )
             goal = q[j] + delta
-            if self._path_clear(q, [(j, goal)]):
+            if not self._stalled_before(q, j, goal) and self._path_clear(q, [(j, goal)]):
                 plan = Plan(j, goal, abs(delta), (j,))
                 if best is None or plan.cost < best.cost:
                     best = plan
@@ -233,6 +245,8 @@ class ReachOperator:
                     for first, second in (order, order[::-1]):
                         moves = [(first, q[first] + (da if first == a else db))]
                         moves.append((second, q[second] + (db if second == b else da)))
+                        if self._stalled_before(q, *moves[0]):
+                            continue
                         if self._path_clear(q, moves):
                             best = Plan(first, moves[0][1], cost, (first, second))
                             break
@@ -242,6 +256,9 @@ class ReachOperator:
         return best
 
     def _nearest_single(self, q, point) -> Plan:
+        """No clean plan: the joint whose arc passes nearest the target, as far as its limits
+        let it go; if every such move is blocked by a limit, straighten the most bent joint
+        (a fresh start from a less folded arm)."""
         frames = joint_frames(q, self.geom)
         pad = frames[-1]
         choices = []
@@ -252,9 +269,42 @@ class ReachOperator:
             delta = wrap(
                 math.atan2(point[1] - jv, point[0] - ju) - math.atan2(pad[1] - jv, pad[0] - ju)
             )
-            choices.append((abs(reach - dist), abs(delta), j, q[j] + delta))
-        _, cost, j, goal = min(choices)
-        return Plan(j, goal, cost, (j,))
+            goal = min(JOINT_LIMIT_RAD, max(-JOINT_LIMIT_RAD, q[j] + delta))
+            if abs(goal - q[j]) <= self.p.vision_noise_sd_rad:  # no move it could see happen
+                continue
+            if not self._stalled_before(q, j, goal):
+                choices.append((abs(reach - dist), abs(goal - q[j]), j, goal))
+        if choices:
+            _, cost, j, goal = min(choices)
+            return Plan(j, goal, cost, (j,))
+        bent = [i for i in range(1, N) if not self._stalled_before(q, i, 0.0)]
+        if not bent:
+            self.stalled = set()  # everything stalled: start afresh
+            bent = list(range(1, N))
+        j = max(bent, key=lambda i: abs(q[i]))
+        return Plan(j, 0.0, abs(q[j]), (j,))
+
+    def _stalled_before(self, q, joint: int, goal: float) -> bool:
+        """This move stalled twice running for the target on show, the second time no nearer
+        the target: people do not push the same way into an obstacle again and again."""
+        return (joint, 1 if goal > q[joint] else -1) in self.stalled
+
+    def _note_stall(self, joint: int, sign: int) -> None:
+        target = self.target
+        if target is None:
+            return
+        q = list(self.estimate())
+        recent = self._recent[joint]
+        if recent:  # the moving joint: where its last looks put it, not their whole-move mean
+            q[joint] = sum(recent) / len(recent)
+        u, v = tip(q, self.geom)
+        error = math.hypot(u - target.u, v - target.v)
+        last = self._last_stall
+        # the same push again, no nearer by half the tolerance (the accuracy it aims for)
+        nearer = last is not None and error <= last[2] - ACCEPT_FRACTION * target.tolerance_m
+        if last is not None and last[:2] == (joint, sign) and not nearer:
+            self.stalled.add((joint, sign))
+        self._last_stall = (joint, sign, error)
 
     def _path_clear(self, q, moves) -> bool:
         """Every posture along the one-joint-at-a-time moves keeps its clearance (less where
@@ -339,6 +389,7 @@ class ReachOperator:
                 # from now on, for this target, it looks at the whole arm, not the pad only
                 self.stop_at = now_s + self.s.sample_reaction_time()
                 self.whole_arm = True
+                self._note_stall(j, self.move_sign)
         done = (plan.goal_rad - self.belief) * self.move_sign <= 0.0
         if done or now_s + TIME_SLACK_S >= self.stop_at:
             self.phase = "settle"

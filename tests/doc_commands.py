@@ -64,6 +64,21 @@ def is_command(line: str) -> bool:
     return (line[2:] if line.startswith("$ ") else line).startswith("xrm-teleop ")
 
 
+def logical_lines(lines) -> tuple[str, ...]:
+    """Lines as the shell reads them: one ending in a backslash goes on with the next."""
+    out: list[str] = []
+    pending = ""
+    for line in lines:
+        if line.endswith("\\"):
+            pending += line[:-1]
+            continue
+        out.append(pending + line)
+        pending = ""
+    if pending:
+        out.append(pending)
+    return tuple(out)
+
+
 def blocks() -> list[Block]:
     out = []
     for path in DOCS:
@@ -78,7 +93,7 @@ def blocks() -> list[Block]:
             end = next(
                 (j for j in range(i + 1, len(lines)) if lines[j].strip() == "```"), len(lines)
             )
-            body = tuple(line[indent:] for line in lines[i + 1 : end])
+            body = logical_lines(line[indent:] for line in lines[i + 1 : end])
             if language in SHELL_LANGUAGES and any(is_command(line) for line in body):
                 out.append(Block(path, i + 1, body))
             i = end + 1

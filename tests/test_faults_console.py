@@ -21,7 +21,7 @@ START = "Enter or s to start"
 def person(subjects: Path, *extra: str) -> list[str]:
     """A session with a person at the keyboard (the terminal's own keys)."""
     return [*CLI, "session", "--subject", "P01", "--input", "keyboard", "--no-rerun",
-            "--subjects-dir", str(subjects), *extra]  # fmt: skip
+            "--subjects-dir", str(subjects), "--tactors", "none", *extra]  # fmt: skip
 
 
 def the_session(subjects: Path, subject: str = "P01") -> Path:

@@ -24,7 +24,10 @@ _CONTROL = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]|\x1b[()][0-9A-Za-z]|\r(?!\n)")
 class Terminal:
     """A pty that is the controlling terminal of one child (its session leader)."""
 
-    def __init__(self, cmd: list[str], cols: int = 120, rows: int = 40, **popen) -> None:
+    def __init__(
+        self, cmd: list[str], cols: int = 120, rows: int = 40, stderr=None, **popen
+    ) -> None:
+        """``stderr``: a file instead of the terminal (what a command says after a hang-up)."""
         master, slave = os.openpty()
         fcntl.ioctl(slave, termios.TIOCSWINSZ, bytes([rows, 0, cols, 0, 0, 0, 0, 0]))
         self.master: int | None = master
@@ -32,7 +35,7 @@ class Terminal:
             cmd,
             stdin=slave,
             stdout=slave,
-            stderr=slave,
+            stderr=slave if stderr is None else stderr,
             start_new_session=True,
             preexec_fn=lambda: fcntl.ioctl(0, termios.TIOCSCTTY, 0),
             cwd=REPO,

@@ -94,11 +94,16 @@ def test_a_terminal_that_hangs_up_turns_the_real_arm_off_and_leaves_a_resume_fil
     assert "stopped by SIGHUP" in events
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+STOP_SIGNALS = [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT]
+
+
+@pytest.mark.parametrize("signum", STOP_SIGNALS)
 def test_every_stop_signal_turns_the_real_arm_off_at_once_and_keeps_the_trial(
     bus, tmp_path, signum, patient_rig
 ):
-    """Ctrl-C reaches the whole process group; SIGTERM and SIGHUP come from kill/systemd."""
+    """Ctrl-C and Ctrl-\\ reach the whole process group; SIGTERM and SIGHUP come from
+    kill/systemd. Before, Ctrl-\\ (SIGQUIT) killed the session with a core dump: all four
+    servos kept torque on and the trial stayed a journal."""
     subjects = tmp_path / "subjects"
     cmd = session_cmd(
         subjects, "--arm", f"dxl:{bus.port}", "--non-interactive", "--task-seconds", "20",
@@ -111,8 +116,8 @@ def test_every_stop_signal_turns_the_real_arm_off_at_once_and_keeps_the_trial(
     try:
         wait_until(lambda: bus.torque() == [1, 1, 1, 1], 60, "torque on", proc)
         wait_until(lambda: rows_so_far(subjects) >= 20, 30, "a flushed second", proc)
-        if signum == signal.SIGINT:
-            os.killpg(proc.pid, signum)  # as the terminal's Ctrl-C does
+        if signum in (signal.SIGINT, signal.SIGQUIT):
+            os.killpg(proc.pid, signum)  # as the terminal's Ctrl-C / Ctrl-\\ does
         else:
             proc.send_signal(signum)
         out, err = proc.communicate(timeout=30)
@@ -182,7 +187,7 @@ def registry_child(tmp_path: Path, mode: str = "normal") -> subprocess.Popen:
 
 
 @pytest.mark.parametrize("mode", ["normal", "reversed"])
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+@pytest.mark.parametrize("signum", STOP_SIGNALS)
 def test_the_registry_runs_every_action_once_per_signal_whatever_the_others_do(
     tmp_path, signum, mode
 ):
@@ -230,6 +235,56 @@ def test_no_device_touches_signal_or_atexit():
             if needle in text:
                 offenders.append(f"{path.relative_to(REPO)}: {needle}")
     assert offenders == []
+
+
+# ---- the output goes away: a closed pipe (`| tee log` killed, `| head`) -------------------
+def test_a_session_whose_output_pipe_closes_goes_on_to_its_end(tmp_path):
+    """`xrm-teleop session ... 2>&1 | tee log` and the tee dies: every write to the pipe
+    fails with EPIPE. Before, rich turned the first one into SystemExit(1) at the end of
+    the training: exit 1, no weights.npz, no resume line or file, the other tasks never ran."""
+    subjects = tmp_path / "subjects"
+    cmd = session_cmd(subjects, "--non-interactive", "--clock", "realtime", "--task-seconds",
+                      "3", "--tasks", "training,no_feedback")  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )  # fmt: skip
+    try:
+        wait_until(lambda: rows_so_far(subjects) >= 10, 60, "a flushed second", proc)
+        assert proc.stdout is not None
+        proc.stdout.close()  # the reader goes away
+        code = proc.wait(120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 0  # the session's own end: the output is not the record
+    (folder,) = subjects.glob("S01/sessions/*")
+    for name in ("01-training.parquet", "02-no_feedback.parquet"):
+        assert read_trial_table(folder / name)[1]["complete"] is True
+    assert (folder / "weights.npz").exists()
+
+
+def test_a_study_whose_output_pipe_closes_finishes_and_writes_its_analysis(tmp_path):
+    """`xrm-teleop study ... | head`: before, the progress bar's first write after the reader
+    had gone was SystemExit(1): exit 1 after the sessions, and no analysis."""
+    out = tmp_path / "study"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "xrm_teleop", "study", "--n", "2", "--workers", "2",
+         "--task-seconds", "6", "--no-rerun", "--out", str(out)],
+        cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        start_new_session=True,
+    )  # fmt: skip
+    try:
+        wait_until(lambda: list(out.glob("**/*.parquet.journal")), 180, "a session", proc)
+        assert proc.stdout is not None and proc.stderr is not None
+        proc.stdout.close()
+        proc.stderr.close()
+        code = proc.wait(300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert code == 0
+    assert (out / "analysis" / "report.md").exists()
 
 
 # ---- item 12: the live view dies mid-session ------------------------------------------------

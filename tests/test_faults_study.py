@@ -1,6 +1,7 @@
-"""Issue #20, item 4: a stop (Ctrl-C at the terminal, SIGTERM, SIGHUP) ends a whole study or
-power run within seconds: nothing queued starts, the running sessions close incomplete, and
-the resume line it prints runs what is not complete into the same folder."""
+"""Issue #20, item 4: a stop (Ctrl-C at the terminal, SIGTERM, SIGHUP, SIGQUIT) ends a whole
+study or power run within seconds, also on a Dask cluster and when the terminal hangs up:
+nothing queued starts, the running sessions close incomplete, and the resume line it prints
+runs what is not complete into the same folder."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from pty_helpers import CLI, ENV, REPO, resume_line, wait_until
+from pty_helpers import CLI, ENV, REPO, Terminal, resume_line, wait_until
 
 from xrm_teleop.trial_file import journal_path, read_trial_table
 
@@ -32,8 +33,8 @@ def stop_when_two_run(proc: subprocess.Popen, out: Path, signum: int) -> tuple[s
     """Both workers inside a trial (a journal each), the other jobs queued: the stop."""
     wait_until(lambda: len(journals(out)) >= 2, 180, "two sessions running", proc)
     t0 = time.monotonic()
-    if signum == signal.SIGINT:
-        os.killpg(proc.pid, signum)  # the terminal's Ctrl-C: the study and its workers
+    if signum in (signal.SIGINT, signal.SIGQUIT):
+        os.killpg(proc.pid, signum)  # the terminal's Ctrl-C or Ctrl-\\: study and workers
     else:
         proc.send_signal(signum)  # kill / a hang-up: the study alone
     out_text, err = proc.communicate(timeout=120)
@@ -46,7 +47,12 @@ def sessions_of(out: Path) -> list[Path]:
 
 @pytest.mark.parametrize(
     "signum",
-    [signal.SIGINT, signal.SIGTERM, pytest.param(signal.SIGHUP, marks=pytest.mark.slow)],
+    [
+        signal.SIGINT,
+        signal.SIGTERM,
+        pytest.param(signal.SIGHUP, marks=pytest.mark.slow),
+        pytest.param(signal.SIGQUIT, marks=pytest.mark.slow),
+    ],
 )
 def test_a_stopped_study_starts_nothing_queued_and_resumes_where_it_stopped(tmp_path, signum):
     out = tmp_path / "study"
@@ -80,6 +86,8 @@ def test_a_stopped_study_starts_nothing_queued_and_resumes_where_it_stopped(tmp_
     )  # fmt: skip
     assert again.returncode == 0, again.stderr
     assert "3 sessions" in again.stdout
+    # complete now: neither the stop nor the line that resumed it is left behind
+    assert not (out / "resume.txt").exists() and not (out / "stop.json").exists()
     complete = {
         s.parent.parent.name
         for s in sessions_of(out)
@@ -87,6 +95,71 @@ def test_a_stopped_study_starts_nothing_queued_and_resumes_where_it_stopped(tmp_
         and len(list(s.glob("*.parquet"))) == 4
     }
     assert complete == {"sim-01", "sim-02", "sim-03"}
+
+
+def assert_stopped_in_two_running_sessions(out: Path, err: str) -> None:
+    """The two running sessions closed incomplete (plain tables, no journal), the third never
+    began, and the line that resumes it all in ``out/resume.txt``, with no traceback."""
+    assert "Traceback" not in err, err
+    running = sessions_of(out)
+    assert len(running) == 2
+    for session in running:
+        tables = sorted(session.glob("*.parquet"))
+        assert read_trial_table(tables[-1])[1]["complete"] is False
+    assert not journals(out)
+    hint = (out / "resume.txt").read_text()
+    assert "closed incomplete, their ticks kept: sim-01, sim-02" in hint
+    assert "not started: sim-03" in hint and f"--resume {out.resolve()}" in hint
+    assert (out / "progress.jsonl").exists()  # what --resume reads
+
+
+def test_a_study_whose_terminal_hangs_up_stops_within_seconds_and_says_how_to_resume(tmp_path):
+    """The ssh connection drops: the kernel hangs up the study's terminal, whose foreground
+    process group holds the study, its workers and multiprocessing's resource tracker."""
+    out = tmp_path / "study"
+    err_path = tmp_path / "stderr.txt"
+    argv = ["study", "--n", "3", "--workers", "2", "--task-seconds", "60", "--no-rerun",
+            "--out", str(out)]  # fmt: skip
+    with err_path.open("w") as err_file:
+        term = Terminal([*CLI, *argv], stderr=err_file)
+        try:
+            wait_until(lambda: len(journals(out)) >= 2, 180, "two sessions running", term.proc)
+            t0 = time.monotonic()
+            term.hang_up()
+            code = term.proc.wait(60)
+            took = time.monotonic() - t0
+        finally:
+            term.close()
+    print(f"hang-up: the study ended {took:.1f} s after it")
+    # before: the progress bar's EIO replaced the stop (no resume.txt, no progress.jsonl,
+    # 18 s), and the SIGHUPed resource tracker filled stderr with KeyError tracebacks
+    assert code == 128 + signal.SIGHUP
+    assert_stopped_in_two_running_sessions(out, err_path.read_text())
+
+
+def test_a_study_on_dask_stops_its_running_sessions_within_seconds(tmp_path):
+    """A real local Dask cluster in processes of its own, as a lab's would be: no signal
+    reaches its workers, and Dask cannot stop a task it has started."""
+    distributed = pytest.importorskip("distributed")
+    out = tmp_path / "study"
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        proc = start(["study", "--n", "3", "--dask", cluster.scheduler_address, "--task-seconds",
+                      "60", "--no-rerun", "--out", str(out)])  # fmt: skip
+        try:
+            text, err, took = stop_when_two_run(proc, out, signal.SIGINT)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+        print(f"dask: the study ended {took:.1f} s after Ctrl-C")
+        # before: "not started: sim-01, sim-02, sim-03" at once, while both sessions ran on
+        # to their end on the cluster after the study had exited
+        assert proc.returncode == 128 + signal.SIGINT, err
+        assert_stopped_in_two_running_sessions(out, err)
+        tables = sorted(out.glob("**/sessions/*/*.parquet"))
+        time.sleep(2.0)  # ten times the jobs' look at stop.json
+        assert sorted(out.glob("**/sessions/*/*.parquet")) == tables  # nothing ran on
 
 
 def test_resume_refuses_settings_of_its_own(tmp_path):
@@ -116,6 +189,7 @@ def test_a_stopped_power_run_keeps_the_finished_replicates_and_resumes_the_rest(
     print(f"power: ended {took:.1f} s after SIGTERM")
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "Traceback" not in err and "replicate studies complete" in err
+    assert "closed incomplete, their ticks kept: n=2 replicate" in err  # the two running
     assert not journals(out)  # every running session closed its table
     assert not (out / "power.csv").exists()
     if not resume:

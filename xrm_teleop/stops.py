@@ -1,7 +1,7 @@
 """The emergency-stop registry: what goes off when the program is stopped, in one place.
 
 The command owns the signals: ``cli.main`` (and each study worker, ``experiment.lifetime``)
-installs one handler for SIGINT, SIGTERM and SIGHUP (``installed()``). Nothing else calls
+installs one handler for SIGINT, SIGTERM, SIGHUP and SIGQUIT (``installed()``). Nothing else calls
 ``signal.signal`` or ``atexit``. A device that moves or buzzes registers what switches it off
 when it opens (``register("arm: torque off", arm.emergency_off)``) and unregisters it when it
 closes. A stop signal then
@@ -23,8 +23,15 @@ the next job sees ``stop_requested()`` and does not start.
 At interpreter exit the actions still registered run too (one ``atexit`` hook): a device whose
 close was never reached is switched off all the same.
 
+SIGQUIT (Ctrl-\\) is a stop like the others: its default (a core dump) would leave a real arm's
+torque on and the trial a journal.
+
 Exit codes (README, "Exit codes"): ``OK`` 0, ``FAULT`` 1, ``USAGE`` 2, and ``signal_exit(N)``
-= 128 + N for a command stopped by signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP).
+= 128 + N for a command stopped by signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP, 131 SIGQUIT).
+
+Output never ends a command: ``tolerant_output()`` makes a failed write to stdout or stderr (a
+hung-up terminal's EIO, a closed pipe's EPIPE, a full disk under a redirect) a write that is
+dropped, so it can neither replace a stop being handled nor abort a cleanup.
 """
 
 from __future__ import annotations
@@ -41,7 +48,9 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 STOP_SIGNALS: tuple[signal.Signals, ...] = tuple(
-    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+    getattr(signal, name)
+    for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT")
+    if hasattr(signal, name)
 )
 ACTION_TIMEOUT_S = 1.0  # the longest the handler waits for the actions, all together
 GRACE_S = 30.0  # after the first stop signal, the cleanup gets this long before a hard exit
@@ -273,6 +282,23 @@ def busy() -> Iterator[None]:
         _state.busy -= 1
 
 
+@contextlib.contextmanager
+def sheltered() -> Iterator[None]:
+    """The stop signals blocked for the duration of a block that starts a helper process (the
+    multiprocessing resource tracker): the helper inherits the block, so a terminal's hang-up,
+    which signals the whole foreground process group, cannot kill it under the command's
+    cleanup. A stop that comes meanwhile is delivered here when the block ends, not lost."""
+    mask = getattr(signal, "pthread_sigmask", None)
+    if mask is None or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = mask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        mask(signal.SIG_SETMASK, old)
+
+
 def _at_exit() -> None:
     if _actions:
         run_actions()
@@ -285,3 +311,47 @@ def say(text: str, file=None) -> bool:
         return True
     except (OSError, ValueError):
         return False
+
+
+class _TolerantStream:
+    """A text stream whose writes never raise: once one fails (EIO, EPIPE, ENOSPC, closed), it
+    and every later one is dropped. Everything else is the wrapped stream's."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+        self.failed: BaseException | None = None
+
+    def write(self, text: str) -> int:
+        if self.failed is None:
+            try:
+                return self._stream.write(text)
+            except (OSError, ValueError) as exc:
+                self.failed = exc
+        return len(text)
+
+    def writelines(self, lines) -> None:
+        for line in lines:
+            self.write(line)
+
+    def flush(self) -> None:
+        if self.failed is None:
+            try:
+                self._stream.flush()
+            except (OSError, ValueError) as exc:
+                self.failed = exc
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
+@contextlib.contextmanager
+def tolerant_output() -> Iterator[None]:
+    """sys.stdout and sys.stderr as ``_TolerantStream`` for the duration of a command."""
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = (
+        s if s is None or isinstance(s, _TolerantStream) else _TolerantStream(s) for s in saved
+    )
+    try:
+        yield
+    finally:
+        sys.stdout, sys.stderr = saved

@@ -131,10 +131,12 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     chosen = next((a for a in argv if not a.startswith("-")), None)
     command = chosen if chosen in SUBCOMMANDS else "COMMAND"
-    # the command owns the stop signals, for its whole run (xrm_teleop/stops.py)
+    # the command owns the stop signals, for its whole run (xrm_teleop/stops.py); a failed
+    # write to the terminal or a pipe drops that output and ends nothing
     with stops.installed():
         try:
-            return _main(argv, command)
+            with stops.tolerant_output():
+                return _main(argv, command)
         except KeyboardInterrupt as exc:  # a stop that came while an error was being reported
             return _stopped(command, exc)
         finally:

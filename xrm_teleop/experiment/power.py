@@ -26,7 +26,7 @@ import math
 import platform
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -38,8 +38,11 @@ from xrm_teleop.config import check, check_limits, from_mapping, to_mapping
 from xrm_teleop.errors import ConfigError
 from xrm_teleop.experiment.protocol import Protocol
 from xrm_teleop.experiment.study import (
+    RESUME_FILE,
+    STOP_FILE,
     Job,
     JobNotStarted,
+    StopFile,
     StudyStopped,
     find_profiles,
     finished_value,
@@ -255,8 +258,10 @@ def run_study_spec(spec: StudySpec) -> StudyOutcome:
     from xrm_teleop.analysis import compute_analysis
 
     t0 = time.perf_counter()
-    results = [run_job(job) for job in spec.jobs]
-    if stops.stop_requested() is not None:  # its last session was stopped: no numbers from it
+    results = [run_job(job) for job in spec.jobs]  # a stop: JobNotStarted from the next one
+    first = spec.jobs[0] if spec.jobs else None
+    stop_check = StopFile(first.stop_file) if first is not None and first.stop_file else None
+    if stops.stop_requested() is not None or (stop_check is not None and stop_check()):
         raise JobNotStarted(f"n={spec.n} replicate {spec.replicate}: stopped")
     simulated_s = sum(r.simulated_s for r in results)
     analysis = compute_analysis(spec.folder)
@@ -324,7 +329,16 @@ def run_power(
             outcome = StudyOutcome.from_mapping(entry)
             if (outcome.n, outcome.replicate) in planned:
                 done[(outcome.n, outcome.replicate)] = outcome
-    todo = [s for s in specs if (s.n, s.replicate) not in done]
+    stop_file = StopFile(Path(out).absolute() / STOP_FILE)
+    stop_file.clear()  # a resumed run starts unstopped, and says how to resume only if stopped
+    (Path(out) / RESUME_FILE).unlink(missing_ok=True)
+    todo = [
+        replace(
+            s, jobs=tuple(replace(j, stop_file=str(stop_file.path)) for j in s.jobs)
+        )
+        for s in specs
+        if (s.n, s.replicate) not in done
+    ]
     outcomes: list[StudyOutcome] = list(done.values())
     failures: list[str] = []
     t0 = time.perf_counter()
@@ -357,10 +371,20 @@ def run_power(
                 bar.advance(sessions, spec.n)
                 bar.advance(studies)
         except KeyboardInterrupt as stop:
+            stop_file.write(stops.stop_signal_of(stop))
             raise _stopped(ex, futures, outcomes, specs, stop, out) from None
     where = f"dask {dask_address}" if dask_address else f"{workers or local_cpus()} local processes"
     outcomes.sort(key=lambda o: (o.n, o.replicate))
     return PowerResult(config, outcomes, failures, time.perf_counter() - t0, where)
+
+
+def spec_name(spec: StudySpec) -> str:
+    return f"n={spec.n} replicate {spec.replicate}"
+
+
+def session_folders(spec: StudySpec) -> list[Path]:
+    """The sessions a replicate has begun on disk (a stopped one's were closed incomplete)."""
+    return list(Path(spec.folder).glob("subjects/*/sessions/*"))
 
 
 def _stopped(ex, futures, outcomes, specs, stop, out) -> StudyStopped:
@@ -373,11 +397,13 @@ def _stopped(ex, futures, outcomes, specs, stop, out) -> StudyStopped:
             outcomes.append(outcome)
             record_progress(out, asdict(outcome))
             have.add((outcome.n, outcome.replicate))
+    unfinished = [s for s in specs if (s.n, s.replicate) not in have]
+    began = {(s.n, s.replicate) for s in unfinished if any(session_folders(s))}
     return StudyStopped(
         stops.stop_signal_of(stop),
         [o.name for o in sorted(outcomes, key=lambda o: (o.n, o.replicate))],
-        [],
-        [f"n={s.n} replicate {s.replicate}" for s in specs if (s.n, s.replicate) not in have],
+        [spec_name(s) for s in unfinished if (s.n, s.replicate) in began],
+        [spec_name(s) for s in unfinished if (s.n, s.replicate) not in began],
         command="power",
         out=Path(out),
     )

@@ -128,6 +128,9 @@ class SessionOptions:
     live: LiveTarget | None = None  # also stream every trial to this running rerun viewer
     arm_spec: str = "sim"  # --arm: sim, or dxl:PORT (a real XRM on a Dynamixel bus)
     arm_baud: int | None = None  # --baud for --arm dxl (default: the rig file's [arm] baud)
+    # a stop no signal brings (a Dask worker's): its signal number once stopped, else None;
+    # asked before each task and every tick, it closes the session as that signal would
+    stop_check: Callable[[], int | None] | None = None
 
 
 @dataclass
@@ -525,6 +528,7 @@ class Session:
         inflight: tuple[TaskSpec, Path] | None = None
         try:
             for index, task in enumerate(order, start=1):
+                self._check_stop()
                 self._check_space(result.folder)
                 thresholds = self._thresholds(result.calibration)
                 inflight = (task, trial_stem(result.folder, index, task.kind))
@@ -573,6 +577,12 @@ class Session:
                     "recorded ticks kept",
                     signal=stops.signal_name(result.stop_signal),
                 )
+
+    def _check_stop(self) -> None:
+        check = self.options.stop_check
+        signum = check() if check is not None else None
+        if signum:
+            raise stops.Stopped(signum)
 
     def _check_space(self, folder: Path) -> None:
         """Before each task: a disk that filled up mid-session is reported, not fatal (the
@@ -863,9 +873,19 @@ class Session:
         faults = DeviceFaults(recorder.metadata)  # the carried ones are in already
         parquet = recorder.parquet_path
         self.events.subscribe(faults)
+        console_poll = self.control.poll
+        if self.options.stop_check is not None:
+
+            def poll() -> None:
+                self._check_stop()
+                if console_poll is not None:
+                    console_poll()
+
+            self.control.poll = poll
         try:
             return run_trial(rig, n_ticks, clock, self.control, on_tick)
         finally:
+            self.control.poll = console_poll
             if reach is not None:
                 reach.end_task()
             self.events.unsubscribe(faults)

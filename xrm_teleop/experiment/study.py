@@ -11,6 +11,12 @@ reaches the workers too; SIGTERM or SIGHUP to the study is passed on to them) ca
 job not started, waits for the running sessions to close their files incomplete, and raises
 ``StudyStopped`` naming what is done; ``xrm-teleop study --resume OUT`` runs the jobs that did
 not complete, with the same seeds, into the same folder (``run_planned``).
+
+No signal reaches a Dask worker, and Dask cannot stop a task it has started: the stop is
+also written to ``<out>/stop.json``, which every job looks for before it starts and, while its
+session runs, every ``StopFile.POLL_S`` (``SessionOptions.stop_check``): its session then
+closes incomplete as for a signal. A Dask run's jobs are not cancelled (a cancelled running
+task would go on unseen): the queued ones end at once without starting.
 """
 
 from __future__ import annotations
@@ -59,15 +65,48 @@ class Job:
     rerun: bool = True
     label: str = ""  # grid point
     live_url: str = ""  # stream this session to the rerun viewer at this gRPC URL (--live)
+    stop_file: str = ""  # the run's stop.json (set by run_planned)
 
 
 class JobNotStarted(Exception):
     """A job a worker took after the study began stopping: it never ran."""
 
 
+class StopFile:
+    """``<out>/stop.json``: written by the study when it is stopped; a job's stop check.
+    Calling it gives the stop's signal number, or None; it looks at the disk at most every
+    ``POLL_S`` (the session calls it every tick)."""
+
+    POLL_S = 0.2
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._next = 0.0
+        self._signum: int | None = None
+
+    def __call__(self) -> int | None:
+        now = time.monotonic()
+        if self._signum is None and now >= self._next:
+            self._next = now + self.POLL_S
+            with contextlib.suppress(OSError, ValueError, TypeError, KeyError):
+                self._signum = int(json.loads(self.path.read_bytes())["signum"])
+        return self._signum
+
+    def write(self, signum: int) -> None:
+        """The stop, for every job that looks (never raises: the stop goes on regardless)."""
+        with contextlib.suppress(OSError):
+            body = {"signal": stops.signal_name(signum), "signum": int(signum)}
+            atomic_write(self.path, (json.dumps(body) + "\n").encode())
+
+    def clear(self) -> None:
+        """A resumed run starts unstopped."""
+        self.path.unlink(missing_ok=True)
+
+
 PLAN_FILE = "plan.json"
 PROGRESS_FILE = "progress.jsonl"
 RESUME_FILE = "resume.txt"
+STOP_FILE = "stop.json"  # a stop, for workers no signal reaches (Dask)
 STOP_WAIT_S = 20.0  # after a stop, the running sessions get this long to close their files
 
 
@@ -102,6 +141,10 @@ class StudyStopped(stops.Stopped):
         return "\n".join(lines)
 
 
+def is_local(executor: cf.Executor) -> bool:
+    return isinstance(executor, cf.ProcessPoolExecutor)
+
+
 def forward_stop(executor: cf.Executor) -> None:
     """Pass a stop on to the local workers: a SIGTERM or SIGHUP to the study alone does not
     reach them (a terminal's Ctrl-C does; a second stop is only noted there)."""
@@ -111,13 +154,18 @@ def forward_stop(executor: cf.Executor) -> None:
 
 
 def stop_futures(executor: cf.Executor, futures: Iterable[cf.Future]) -> None:
-    """After a stop: cancel what has not started, stop the workers' sessions, and wait (up to
-    ``STOP_WAIT_S``) for them to close their files."""
+    """After a stop (``stop.json`` written): cancel what has not started, stop the workers'
+    sessions, and wait (up to ``STOP_WAIT_S``) for them to close their files. On Dask nothing
+    is cancelled before the wait: its futures cannot tell a running job from a queued one, and
+    a cancelled running job would close its session unseen; the queued ones end at once."""
     futures = list(futures)
+    if is_local(executor):
+        for fut in futures:
+            fut.cancel()
+        forward_stop(executor)
+    cf.wait([f for f in futures if not f.done()], timeout=STOP_WAIT_S)
     for fut in futures:
         fut.cancel()
-    forward_stop(executor)
-    cf.wait([f for f in futures if not f.done()], timeout=STOP_WAIT_S)
 
 
 def finished_value(fut: cf.Future) -> Any:
@@ -225,10 +273,23 @@ def run_planned(
             done[key] = JobResult(
                 by_key[key], str(e["folder"]), True, e["wall_s"], e["ticks"], e["simulated_s"]
             )
-    todo = [j for j in jobs if _job_key(j) not in done]
+    stop_file = StopFile(Path(out).absolute() / STOP_FILE)
+    stop_file.clear()  # a resumed run starts unstopped, and says how to resume only if stopped
+    (Path(out) / RESUME_FILE).unlink(missing_ok=True)
+    todo = [
+        dataclasses.replace(j, stop_file=str(stop_file.path))
+        for j in jobs
+        if _job_key(j) not in done
+    ]
     try:
         with make_executor(workers, dask_address) as ex:
-            new = run_jobs(todo, ex, progress, lambda r: record_progress(out, _progress_entry(r)))
+            new = run_jobs(
+                todo,
+                ex,
+                progress,
+                lambda r: record_progress(out, _progress_entry(r)),
+                stop_file.write,
+            )
     except StudyStopped as stop:
         stop.finished = [job_name(r.job) for r in done.values()] + stop.finished
         stop.out = Path(out)
@@ -252,7 +313,8 @@ def run_job(job: Job) -> JobResult:
     from xrm_teleop.experiment.session import SessionOptions, run_session
 
     exit_if_orphaned()
-    if stops.stop_requested() is not None:  # the study is stopping: start nothing more
+    stop_check = StopFile(job.stop_file) if job.stop_file else None
+    if stops.stop_requested() is not None or (stop_check is not None and stop_check()):
         raise JobNotStarted(f"{job.subject} {job.label}".strip() + ": not started")
     t0 = time.perf_counter()
     protocol = from_mapping(Protocol, job.protocol)
@@ -269,6 +331,7 @@ def run_job(job: Job) -> JobResult:
         quiet=True,
         profile=Path(job.profile_path),
         live=LiveTarget(job.live_url) if job.live_url else None,
+        stop_check=stop_check,
     )
     with stops.busy():  # a stop signal now closes the session incomplete (lifetime.py)
         result = run_session(options, protocol=protocol)
@@ -405,6 +468,16 @@ def local_cpus() -> int:
     return os.cpu_count() or 1
 
 
+def start_resource_tracker() -> None:
+    """multiprocessing's resource tracker (a helper process of the pool's), started sheltered
+    from the stop signals: a terminal that hangs up signals the whole process group, and a
+    tracker killed by that SIGHUP would fill the study's last words with its tracebacks."""
+    from multiprocessing import resource_tracker
+
+    with stops.sheltered():
+        resource_tracker.ensure_running()
+
+
 @contextlib.contextmanager
 def make_executor(workers: int | None, dask_address: str | None):
     """A concurrent.futures executor: local processes, or a Dask cluster's executor."""
@@ -434,6 +507,7 @@ def make_executor(workers: int | None, dask_address: str | None):
         # spawn, not fork: a forked child inherits the parent's rerun/pybullet threads' locks
         # and can deadlock; spawned workers start clean. The initializer ties each worker's
         # life to this process: a SIGKILLed study leaves no worker running queued jobs.
+        start_resource_tracker()
         with cf.ProcessPoolExecutor(
             max_workers=n,
             mp_context=multiprocessing.get_context("spawn"),
@@ -448,9 +522,11 @@ def run_jobs(
     executor: cf.Executor,
     progress: bool = True,
     on_result: Callable[[JobResult], None] | None = None,
+    on_stop: Callable[[int], None] | None = None,
 ) -> list[JobResult]:
     """Run every job; a rich progress bar counts finished sessions and simulated minutes.
-    A stop signal raises ``StudyStopped`` (see the module doc)."""
+    A stop signal raises ``StudyStopped`` (see the module doc); ``on_stop`` (its signal
+    number) comes first: the stop file."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     results: list[JobResult] = []
@@ -477,6 +553,8 @@ def run_jobs(
                         on_result(result)
                 bar.advance(task)
     except KeyboardInterrupt as stop:
+        if on_stop is not None:
+            on_stop(stops.stop_signal_of(stop))
         stop_futures(executor, futures)
         seen = {_job_key(r.job) for r in results}
         for fut in futures:

@@ -41,7 +41,7 @@ wait_for_line() {  # FILE PATTERN SECONDS: print the first line of FILE matching
 
 # ---- 1. a short seeded session ---------------------------------------------------------------
 # The paper's protocol with noise-calibrated thresholds (as `study` runs it): with the fixed
-# 900 the predictive tactor is on nearly all the time on this learner's scale (README).
+# 900 the predictive tactor is on nearly all the time on this learner's scale (docs/findings.md).
 paper=$("$py" -c 'import pathlib, xrm_teleop; print(pathlib.Path(xrm_teleop.__file__).parent / "data" / "paper-protocol.toml")')
 sed 's/^thresholds = "paper"/thresholds = "auto"/' "$paper" >"$work/protocol.toml"
 grep -q '^thresholds = "auto"' "$work/protocol.toml"

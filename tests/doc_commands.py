@@ -15,8 +15,11 @@ import json
 import os
 import re
 import shlex
+import signal
 import subprocess
 import sys
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -162,7 +165,35 @@ def main(argv: list[str]) -> int:
             print("DOC-SKIP: a gamepad", flush=True)
             return 0
         return done.returncode
+    if run[1:2] == ["view"] and "--print" not in run:
+        return look_then_stop(run)
     return subprocess.run(run).returncode
+
+
+def look_then_stop(run: list[str], look_s: float = 3.0, timeout_s: float = 60.0) -> int:
+    """``view`` serves until Ctrl-C: as a person does, wait for the viewer to be up (its
+    "web viewer:" / "opening" line), look for a moment, then Ctrl-C; view's normal end is 0."""
+    proc = subprocess.Popen(run, stdout=subprocess.PIPE, text=True)
+    up = threading.Event()
+
+    def echo() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            sys.stdout.write(line)
+            sys.stdout.flush()
+            if line.startswith(("web viewer:", "opening")):
+                up.set()
+
+    threading.Thread(target=echo, daemon=True).start()
+    if up.wait(timeout_s):
+        time.sleep(look_s)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        return proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return 124
 
 
 if __name__ == "__main__":

@@ -8,13 +8,13 @@ import os
 import re
 import shlex
 import shutil
-import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
+from tmux_helpers import TmuxWindows
 
 from xrm_teleop.cli.calibrate import TerminalIO
 from xrm_teleop.devices.inputs.di149_calibration import SETTLE_S, load_calibration
@@ -26,52 +26,14 @@ SWEEP_S = 1.6
 CIRCLE_S = 1.2  # one lap fits in the sweep
 
 
-class Tmux:
-    """One private tmux server (its own socket), windows addressed by name."""
+class Tmux(TmuxWindows):
+    """The calibration's terminal: each window shows how its command ended (``[exit N]``)."""
 
     def __init__(self, socket: Path) -> None:
-        self.socket = socket
+        super().__init__(socket, timeout_s=10.0)
 
-    def __call__(self, *args: str) -> str:
-        done = subprocess.run(
-            ["tmux", "-S", str(self.socket), *args], capture_output=True, text=True, timeout=10
-        )
-        if done.returncode != 0:
-            raise AssertionError(f"tmux {' '.join(args)}: {done.stderr.strip()}")
-        return done.stdout
-
-    def start(self, window: str, command: str) -> None:
-        # the shell keeps the window open after the command ends, showing how it ended
-        line = f"{command}; echo \"[exit $?]\"; sleep 60"
-        first = not self.socket.exists()
-        if first:
-            self("new-session", "-d", "-s", "t", "-x", "220", "-y", "50", "-n", window, line)
-        else:
-            self("new-window", "-t", "t", "-n", window, line)
-
-    def screen(self, window: str) -> str:
-        """Everything the window has shown (wrapped lines joined), as a person would read it."""
-        return self("capture-pane", "-p", "-J", "-S", "-", "-t", f"t:{window}")
-
-    def keys(self, window: str, *keys: str) -> None:
-        self("send-keys", "-t", f"t:{window}", *keys)
-
-    def wait_for(
-        self, window: str, pattern: str, count: int = 1, timeout_s: float = 20.0
-    ) -> re.Match[str]:
-        """Until ``pattern`` has appeared ``count`` times in the window; the last match."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            text = self.screen(window)
-            found = list(re.finditer(pattern, text))
-            if len(found) >= count:
-                return found[count - 1]
-            if time.monotonic() > deadline:
-                raise AssertionError(
-                    f"{pattern!r} x{count} not seen in window {window!r} within {timeout_s} s; "
-                    f"it shows:\n{text}"
-                )
-            time.sleep(0.05)
+    def start(self, window: str, command: str) -> None:  # type: ignore[override]
+        super().start(window, command, then='echo "[exit $?]"; sleep 60', width=220)
 
 
 @pytest.fixture
@@ -84,8 +46,7 @@ def tmux(tmp_path):
     try:
         yield t
     finally:
-        subprocess.run(["tmux", "-S", str(socket), "kill-server"], capture_output=True)
-        socket.unlink(missing_ok=True)
+        t.close()
 
 
 def command(*args: str) -> str:

@@ -17,7 +17,6 @@ import os
 import re
 import shlex
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -25,6 +24,7 @@ from pathlib import Path
 import display_helpers
 import pytest
 from doc_commands import LOOK, NOT_HERE, ROOT, blocks
+from tmux_helpers import TmuxWindows
 
 BLOCKS = blocks()
 WRAPPER = Path(__file__).resolve().parent / "doc_commands.py"
@@ -46,6 +46,8 @@ def test_each_documented_command_is_a_command_line_the_parser_takes(block, tmp_p
         for word in argv:
             if word.endswith(".toml") and "/" not in word:
                 (tmp_path / word).write_text("")
+        if argv[1] in ("view", "analyze") and len(argv) > 2 and not argv[2].startswith("-"):
+            (tmp_path / argv[2]).mkdir(parents=True, exist_ok=True)  # what the session wrote
     for argv in block.commands():
         args = argv[1:]
         parser = build_parser(args[0])
@@ -56,45 +58,7 @@ def test_each_documented_command_is_a_command_line_the_parser_takes(block, tmp_p
 
 
 # ---- running them ---------------------------------------------------------------------------
-class Tmux:
-    """A private tmux server; windows by name."""
-
-    def __init__(self, socket: Path) -> None:
-        self.socket = socket
-
-    def __call__(self, *args: str) -> str:
-        done = subprocess.run(
-            ["tmux", "-S", str(self.socket), *args], capture_output=True, text=True, timeout=20
-        )
-        if done.returncode != 0:
-            raise AssertionError(f"tmux {' '.join(args)}: {done.stderr.strip()}")
-        return done.stdout
-
-    def start(self, window: str, command: str, env: dict[str, str]) -> None:
-        prefix = "env -u COLUMNS -u LINES " + " ".join(
-            f"{k}={shlex.quote(v)}" for k, v in env.items()
-        )
-        line = f"{prefix} {command}; sleep 600"
-        if not self.socket.exists():
-            self("new-session", "-d", "-s", "t", "-x", "200", "-y", "50", "-n", window, line)
-        else:
-            self("new-window", "-t", "t", "-n", window, line)
-
-    def screen(self, window: str) -> str:
-        return self("capture-pane", "-p", "-J", "-S", "-", "-t", f"t:{window}")
-
-    def keys(self, window: str, *keys: str) -> None:
-        self("send-keys", "-t", f"t:{window}", *keys)
-
-    def wait_for(self, window: str, pattern: str, timeout_s: float = 60.0) -> re.Match[str]:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            found = re.search(pattern, self.screen(window))
-            if found:
-                return found
-            if time.monotonic() > deadline:
-                raise AssertionError(f"{pattern!r} not in {window!r}:\n{self.screen(window)}")
-            time.sleep(0.1)
+Tmux = TmuxWindows  # a private tmux server; windows by name (tests/tmux_helpers.py)
 
 
 def python(*args: str) -> str:
@@ -126,8 +90,7 @@ def lab(tmp_path_factory):
             "hardware": {"di149": di149, "sleeve": sleeve, "dxl": bus},
         }
     finally:
-        subprocess.run(["tmux", "-S", str(socket), "kill-server"], capture_output=True)
-        socket.unlink(missing_ok=True)
+        tmux.close()
         stack.close()
 
 

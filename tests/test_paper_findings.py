@@ -1,8 +1,8 @@
 """The in-silico study reproduces the paper's findings (slow: the full 100-minute study, ~40 s).
 
 Run with `make test-all`. p < 0.05 is not asserted: with five subjects the exact Wilcoxon test
-cannot go below 0.0625, and the paired t-test's p moves from study to study (README, "How many
-subjects a study needs").
+cannot go below 0.0625, and the paired t-test's p moves from study to study (docs/studies.md,
+"How many subjects a study needs").
 """
 
 import statistics

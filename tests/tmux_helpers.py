@@ -5,6 +5,7 @@ hands its sessions that server's environment, stale COLUMNS and SDL drivers incl
 from __future__ import annotations
 
 import os
+import re
 import shlex
 import subprocess
 import time
@@ -75,13 +76,35 @@ class Terminal:
             self.keys(key)
 
     def hold(self, key: str, seconds: float) -> None:
-        """A held key as a terminal sends it: one press, the auto-repeat delay, then repeats."""
-        self.keys(key)
-        time.sleep(REPEAT_DELAY_S)
-        end = time.monotonic() + seconds - REPEAT_DELAY_S
-        while time.monotonic() < end:
-            self.keys(key)
-            time.sleep(REPEAT_S)
+        """A held key as a terminal sends it: one press, the auto-repeat delay, then repeats.
+
+        The repeats go through one control-mode client (``tmux -C``) rather than a process per
+        key: on a busy machine starting a process can take longer than the gap a keyboard reader
+        allows between repeats, which a real terminal's auto-repeat never does."""
+        client = subprocess.Popen(
+            [*self.tmux, "-C", "attach-session", "-t", self.name],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        assert client.stdin is not None
+        send = f"send-keys -t {self.name} {key}\n"
+        try:
+            client.stdin.write(send)
+            client.stdin.flush()
+            time.sleep(REPEAT_DELAY_S)
+            end = time.monotonic() + seconds - REPEAT_DELAY_S
+            while time.monotonic() < end:
+                client.stdin.write(send)
+                client.stdin.flush()
+                time.sleep(REPEAT_S)
+        finally:
+            client.stdin.close()  # the client detaches at the end of its input
+            try:
+                client.wait(10)
+            except subprocess.TimeoutExpired:
+                client.kill()
 
     def resize(self, width: int, height: int) -> None:
         subprocess.run(
@@ -127,3 +150,71 @@ class Terminals:
     def close(self) -> None:
         for t in self.opened:
             t.close()
+
+
+class TmuxWindows:
+    """One private tmux server (its own socket) holding several windows, addressed by name:
+    a command in one, an emulator in another, as a person arranges a terminal."""
+
+    def __init__(self, socket: Path, timeout_s: float = 20.0) -> None:
+        self.socket = socket
+        self.timeout_s = timeout_s
+
+    def __call__(self, *args: str) -> str:
+        done = subprocess.run(
+            ["tmux", "-S", str(self.socket), *args],
+            capture_output=True,
+            text=True,
+            timeout=self.timeout_s,
+        )
+        if done.returncode != 0:
+            raise AssertionError(f"tmux {' '.join(args)}: {done.stderr.strip()}")
+        return done.stdout
+
+    def start(
+        self,
+        window: str,
+        command: str,
+        env: dict[str, str] | None = None,
+        then: str = "sleep 600",
+        width: int = 200,
+    ) -> None:
+        """``command`` in a new window; ``then`` keeps the window open to show how it ended."""
+        prefix = ""
+        if env is not None:
+            prefix = "env -u COLUMNS -u LINES " + " ".join(
+                f"{k}={shlex.quote(v)}" for k, v in env.items()
+            )
+        line = f"{prefix} {command}; {then}".lstrip()
+        if not self.socket.exists():
+            self("new-session", "-d", "-s", "t", "-x", str(width), "-y", "50", "-n", window, line)
+        else:
+            self("new-window", "-t", "t", "-n", window, line)
+
+    def screen(self, window: str) -> str:
+        """Everything the window has shown (wrapped lines joined), as a person would read it."""
+        return self("capture-pane", "-p", "-J", "-S", "-", "-t", f"t:{window}")
+
+    def keys(self, window: str, *keys: str) -> None:
+        self("send-keys", "-t", f"t:{window}", *keys)
+
+    def wait_for(
+        self, window: str, pattern: str, count: int = 1, timeout_s: float = 60.0
+    ) -> re.Match[str]:
+        """Until ``pattern`` has appeared ``count`` times in the window; the last match."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            text = self.screen(window)
+            found = list(re.finditer(pattern, text))
+            if len(found) >= count:
+                return found[count - 1]
+            if time.monotonic() > deadline:
+                raise AssertionError(
+                    f"{pattern!r} x{count} not seen in window {window!r} within {timeout_s} s; "
+                    f"it shows:\n{text}"
+                )
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        subprocess.run(["tmux", "-S", str(self.socket), "kill-server"], capture_output=True)
+        self.socket.unlink(missing_ok=True)

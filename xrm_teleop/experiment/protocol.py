@@ -170,7 +170,7 @@ class Protocol:
     counterbalance: Literal["none", "latin", "permute"] = "none"
     # "auto" (default): the paper's own method, thresholds proportional to the noise level
     # measured in the training trial (predict/thresholds.py); 900 on w.x does not carry over
-    # to this learner's scale (README, "Thresholds"). "paper": 650 / 420 / 900 as published.
+    # to this learner's scale (docs/findings.md, "Thresholds"). "paper": 650 / 420 / 900.
     thresholds: Literal["paper", "auto"] = "auto"
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     switch_cue: SwitchCue = field(default_factory=SwitchCue)

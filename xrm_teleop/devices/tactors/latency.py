@@ -21,7 +21,7 @@ Preset numbers and where they come from (a step to rated voltage, felt = vibrati
   Precision Microdrives' step-response test of a small coin/pancake ERM (305-000, rated
   voltage) reaches its maximum amplitude after about 180 ms
   (precisionmicrodrives.com/new-testing-for-the-precision-haptic-erms); their datasheets list
-  a lag time, a rise time and a stop time for each motor. The README quotes
+  a lag time, a rise time and a stop time for each motor. docs/session.md quotes
   50-180 ms to full vibration for coin ERMs; 150 ms sits in that range, and the 50 ms
   dead time is the low-speed part of the spin-up, where amplitude (~ speed squared) is below
   touch threshold. Spin-down without active braking is about as long as spin-up.
@@ -29,7 +29,7 @@ Preset numbers and where they come from (a step to rated voltage, felt = vibrati
   under-driven ERM (e.g. a 3 V motor PWM'd at low duty): the slow end of the range and beyond,
   for sensitivity sweeps.
 - "lra": no dead time, rise and fall 15 ms: LRAs driven at resonance by a driver IC
-  (DRV2605-class) reach full amplitude in a few cycles of their ~175 Hz drive, the README's
+  (DRV2605-class) reach full amplitude in a few cycles of their ~175 Hz drive, docs/session.md's
   10-20 ms.
 
 These are modelling choices grounded in those figures, not measurements of our sleeve:

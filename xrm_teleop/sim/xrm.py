@@ -79,9 +79,11 @@ class SimulatedXRM:
                 what = (f"{servos.config.overload_after_s:g} s at its torque cap: a real {name} "
                         "reports overload here")  # fmt: skip
             elif onset & ERR_OVERHEAT:
-                what = (f"{servos.temperature_c[j]:.0f} C, past its "
-                        f"{servos.temperature_limit_c[j]} C Temperature Limit: a real {name} "
-                        "reports overheating")  # fmt: skip
+                # the heating constants are derived, not measured (docs/ax12.md, "Heat"): say so
+                what = (f"{servos.temperature_c[j]:.0f} C by the thermal model (its constants "
+                        f"derived, not measured: docs/ax12.md), past its "
+                        f"{servos.temperature_limit_c[j]} C Temperature Limit: a real {name} that "
+                        "hot reports overheating")  # fmt: skip
             else:
                 continue
             assert self.events is not None

@@ -153,6 +153,8 @@ def test_each_documented_block_runs_as_written(block, lab, tmp_path, request):
         hw["dask"] = request.getfixturevalue("dask_scheduler")
     work = tmp_path / "work"
     work.mkdir()
+    # a block run from a clone's root may name the repository's scripts (python scripts/...)
+    (work / "scripts").symlink_to(ROOT / "scripts")
     (work / "rig.toml").write_text(
         f'[di149]\nport = "{hw["di149"]}"\n[sleeve]\nurl = "{hw["sleeve"]}"\n'
     )

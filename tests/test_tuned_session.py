@@ -17,6 +17,7 @@ from xrm_teleop.experiment.session import SessionOptions, run_session
 from xrm_teleop.feedback_signals import SIGNAL_CODES, TOO_EARLY, TOO_LATE
 from xrm_teleop.paper import TASK_PREDICTIVE, TASK_TRAINING, TASK_TUNED, TASKS
 from xrm_teleop.predict.horde import horde_path
+from xrm_teleop.predict.tuning import TuningConfig
 from xrm_teleop.trial_file import read_trial_file
 from xrm_teleop.trial_table import COLUMN_NAMES, TUNING_COLUMNS
 
@@ -46,6 +47,8 @@ def test_the_bundled_protocol_is_found_by_name_and_is_what_the_issue_asks():
     p = load_protocol("tuned-feedback")
     assert [t.kind for t in p.tasks] == [TASK_TRAINING, TASK_PREDICTIVE, TASK_TUNED]
     assert p.counterbalance == "latin" and p.learner.gamma in p.learner.gammas
+    # the rule that settled fastest over near and far starts (docs/tuned-feedback.md)
+    assert p.tuning.rule == "model" == TuningConfig().rule
     orders = {tuple(t.kind for t in p.task_order(f"S0{i}")) for i in (1, 2)}
     assert orders == {
         (TASK_TRAINING, TASK_PREDICTIVE, TASK_TUNED),
@@ -81,7 +84,7 @@ def test_only_the_tuned_trial_has_the_tuning_columns(session):
     on = tuned.columns["tactor_shoulder"] > 0
     assert np.array_equal(on, tuned.columns["tuned_forecast"] > tuned.columns["tuned_threshold"])
     meta = tuned.metadata
-    assert meta["feedback"] == "tuned" and meta["tuning"]["rule"] == "sa"
+    assert meta["feedback"] == "tuned" and meta["tuning"]["rule"] == "model"
     assert meta["preferred_lead_s"] == 0.68
     start = meta["tuning"]["start_threshold"]
     assert start == pytest.approx(by_task[TASK_PREDICTIVE].metadata["feedback_threshold"])

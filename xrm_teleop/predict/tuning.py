@@ -8,7 +8,8 @@ on while the forecast of the GVF in force (one of the learner's Horde over gamma
 moves the threshold, and the GVF, from the signals (``feedback_signals``: too early, too late,
 approve, disapprove) as they arrive, one a tick (the table's ``feedback_signal`` row).
 
-Two rules (``TuningConfig.rule``), compared in ``docs/tuned-feedback.md``:
+Two rules (``TuningConfig.rule``; ``"model"`` the default), compared in
+``docs/tuned-feedback.md``:
 
 - ``"sa"``: stochastic approximation on the threshold (Robbins & Monro 1951) with Kesten's
   (1958) step schedule: each directed signal moves log(threshold) by one step (too early:
@@ -77,7 +78,9 @@ class TuningConfig:
     [``min_factor``, ``max_factor``] x that start.
     """
 
-    rule: Literal["sa", "model", "none"] = "sa"
+    # "model": the rule that settled fastest over starts near and far from the user's
+    # preference without raising load (docs/tuned-feedback.md, "The rules compared")
+    rule: Literal["sa", "model", "none"] = "model"
     start_gamma: float | None = None  # None: learner.gamma (the paper's 0.92)
     # x the predictive threshold at the start (1: where the fixed cue is; the rule
     # comparison also starts the cue deliberately early, 0.5, and late, 2)

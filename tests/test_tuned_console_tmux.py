@@ -31,8 +31,12 @@ def test_a_person_sends_both_signals_from_the_keyboard_and_sees_them_counted(
     )
     t.wait_for("Enter or s to start")
     t.keys("Enter")  # training: nothing to judge, no feedback keys shown
-    screen = t.wait_for("task 2: tuned", timeout=60)
-    assert CONSOLE_KEYS_TEXT in screen  # the keys are on screen before the task starts
+    t.wait_for("task 2: tuned", timeout=60)
+    # the keys are on screen before the task starts (it waits for the Enter below); the header
+    # and the keys are drawn one after the other, so a busy machine can show one without the
+    # other for a moment
+    screen = t.wait_for(CONSOLE_KEYS_TEXT)
+    assert "task 2: tuned" in screen
     t.keys("Enter")
     t.wait_for("signals")
     t.keys("e")

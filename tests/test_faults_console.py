@@ -5,6 +5,7 @@ what is listed, the resume line (run, each time), and the exit code of q / a / C
 from __future__ import annotations
 
 import csv
+import os
 import shlex
 import tomllib
 from pathlib import Path
@@ -197,3 +198,28 @@ def test_ctrl_c_during_a_task_exits_130_and_a_usage_error_2(tmp_path):
         assert usage.wait() == 2
     finally:
         usage.close()
+
+
+def test_refusals_exit_2_for_the_command_line_and_1_for_a_file(tmp_path):
+    """README, "Exit codes": an option's bad value is the command line's (2), like an unknown
+    option; a bad value in a file is found after it (1). Neither writes anything."""
+    import subprocess
+
+    from pty_helpers import ENV, REPO
+
+    rig = tmp_path / "rig.toml"
+    rig.write_text("[di149]\nstale_s = 1e9\n")
+    subjects = tmp_path / "subjects"
+    base = [*CLI, "session", "--subject", "P01", "--subjects-dir", str(subjects)]
+    for extra, code in (
+        (["--task-seconds", "inf"], 2),
+        (["--rig", str(tmp_path / "fifo.toml")], 2),
+        (["--rig", str(rig)], 1),
+    ):
+        if "fifo" in extra[-1]:
+            os.mkfifo(extra[-1])
+        done = subprocess.run(
+            [*base, *extra], cwd=REPO, env=ENV, capture_output=True, text=True, timeout=60
+        )
+        assert done.returncode == code, (extra, done.stderr)
+        assert "Traceback" not in done.stderr and not subjects.exists()

@@ -182,11 +182,64 @@ def test_a_kill_between_the_final_writes_fsync_and_its_rename_keeps_the_whole_ta
     folder = _killed_session(tmp_path, "replace:3")  # trial 1's final table, before rename
     table = folder / "01-training.parquet"
     assert (folder / "01-training.parquet.tmp").exists()
-    assert len(read_trial_table(table)[0]["tick"]) < 20  # the journal: up to the last flush
+    columns, meta = read_trial_table(table)  # header + journal: every row, not complete
+    assert meta["complete"] is False and len(columns["tick"]) == 20
     assert repair_trials(folder) == [table]
     columns, meta = read_trial_table(table)
     assert meta["complete"] is True and columns["tick"].tolist() == list(range(20))
     assert pq.read_table(table).num_rows == 20
+    assert not [p for p in folder.iterdir() if p.name.endswith((".journal", ".tmp"))]
+
+
+def _kill_in_the_final_write(subjects: Path) -> Path | None:
+    """`xrm-teleop session` (5 s realtime training), SIGKILLed from outside the moment its
+    final table's ``.tmp`` appears (the trial's header table was there before it: not the
+    header's own write); its session folder, or None if the write was over before a look."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "xrm_teleop", "session", "--subject", "S01", "--input",
+         "sim:sim-01", "--non-interactive", "--no-rerun", "--clock", "realtime",
+         "--task-seconds", "5", "--tasks", "training", "--subjects-dir", str(subjects)],
+        cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    header_seen = False
+    try:
+        while proc.poll() is None:
+            sessions = list((subjects / "S01" / "sessions").glob("*"))
+            if not sessions:
+                time.sleep(0.01)
+                continue
+            table = sessions[0] / "01-training.parquet"
+            tmp = table.with_name(table.name + ".tmp")
+            if tmp.exists() and header_seen:
+                os.kill(proc.pid, signal.SIGKILL)
+                proc.wait(30)
+                return sessions[0]
+            header_seen = header_seen or (table.exists() and not tmp.exists())
+            if header_seen:
+                time.sleep(0.0002)  # the final write lasts milliseconds
+            else:
+                time.sleep(0.01)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return None
+
+
+def test_a_kill_during_the_final_write_keeps_every_tick(tmp_path):
+    """Issue #20 item 10, as it happens: kill -9 while the final table is being written (its
+    .tmp not yet whole). Before, the journal held the rows up to the last 1 s flush only:
+    82 of 100 ticks after the repair (measured), the last 0.9 s of a finished trial gone."""
+    for attempt in range(5):
+        folder = _kill_in_the_final_write(tmp_path / f"try{attempt}")
+        if folder is not None:
+            break
+    else:
+        pytest.fail("the final write was never caught under way in 5 sessions")
+    table = folder / "01-training.parquet"
+    repair_trials(folder)  # as `view`, `analyze` and `replay` do
+    columns, meta = read_trial_table(table)
+    assert columns["tick"].tolist() == list(range(100))  # 5 s at 20 Hz: every tick
+    assert pq.read_table(table).num_rows == 100
     assert not [p for p in folder.iterdir() if p.name.endswith((".journal", ".tmp"))]
 
 

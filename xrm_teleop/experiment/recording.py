@@ -511,6 +511,10 @@ class TrialRecorder:
         rows stay in memory, pending in ``guard``, retried at its next chance."""
         if self.closed:
             return self.written
+        if self._fd >= 0:
+            # every row into the journal first: a kill during what follows (rerun's last
+            # send, the whole table) then keeps every tick, not all but the last flush's
+            self.guard.attempt(self)
         if self._events is not None:
             self._events.unsubscribe(self._on_event)
         self._send_rerun()

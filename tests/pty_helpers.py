@@ -25,7 +25,7 @@ class Terminal:
     """A pty that is the controlling terminal of one child (its session leader)."""
 
     def __init__(
-        self, cmd: list[str], cols: int = 120, rows: int = 40, stderr=None, **popen
+        self, cmd: list[str], cols: int = 120, rows: int = 40, stderr=None, env=None, **popen
     ) -> None:
         """``stderr``: a file instead of the terminal (what a command says after a hang-up)."""
         master, slave = os.openpty()
@@ -39,7 +39,7 @@ class Terminal:
             start_new_session=True,
             preexec_fn=lambda: fcntl.ioctl(0, termios.TIOCSCTTY, 0),
             cwd=REPO,
-            env=ENV,
+            env=ENV if env is None else env,
             **popen,
         )
         os.close(slave)

@@ -134,6 +134,50 @@ def test_every_stop_signal_turns_the_real_arm_off_at_once_and_keeps_the_trial(
     assert "Traceback" not in err
 
 
+def process_state(pid: int) -> str:
+    """R, S, T (stopped) ... from /proc; "" once it is gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return ""
+
+
+def test_ctrl_z_in_a_shell_switches_the_real_arm_off_and_fg_ends_the_trial(bus, tmp_path,
+                                                                            patient_rig):
+    """Ctrl-Z typed at an interactive shell's job: before, the session was suspended with all
+    four servos' torque on for as long as it stayed stopped, nobody at the controls, and `fg`
+    went on with the trial as if nothing had happened."""
+    subjects = tmp_path / "subjects"
+    cmd = session_cmd(subjects, "--arm", f"dxl:{bus.port}", "--non-interactive",
+                      "--task-seconds", "30", "--tasks", "training", "--rig", str(patient_rig))
+    shell = Terminal(["bash", "--norc", "--noprofile", "-i"], env={**ENV, "PS1": "$ "})
+    try:
+        shell.send((shlex.join(cmd) + "\n").encode())
+        wait_until(lambda: bus.torque() == [1, 1, 1, 1], 60, "torque on", shell.proc)
+        wait_until(lambda: rows_so_far(subjects) >= 20, 30, "a flushed second", shell.proc)
+        (pid,) = [
+            int(p) for p in Path(f"/proc/{shell.proc.pid}/task/{shell.proc.pid}/children")
+            .read_text().split()
+        ]  # fmt: skip
+        shell.send(b"\x1a")  # the terminal's SIGTSTP to the job
+        wait_until(lambda: process_state(pid) == "T", 30, "the job stopped", shell.proc)
+        time.sleep(1.0)
+        assert bus.torque() == [0, 0, 0, 0]  # while it is stopped: nothing powered
+        shell.send(b"fg\n")
+        wait_until(lambda: process_state(pid) == "", 60, "the job's end", shell.proc)
+        shell.send(b"echo exit=$?\n")
+        shell.wait_for("exit=1", after="echo exit=")
+    finally:
+        shell.close()
+    assert "exit=148" in shell.text().split("echo exit=")[-1]  # 128 + SIGTSTP (README)
+    assert bus.torque() == [0, 0, 0, 0]
+    (parquet,) = subjects.glob("S01/sessions/*/01-training.parquet")
+    columns, meta = read_trial_table(parquet)
+    assert meta["complete"] is False and len(columns["tick"]) >= 20
+    assert not journal_path(parquet).exists()
+    assert "To resume, run:" in shell.text() and "Traceback" not in shell.text()
+
+
 # ---- the registry ---------------------------------------------------------------------------
 REGISTRY_CHILD = r"""
 import os, sys, time, threading

@@ -24,10 +24,15 @@ At interpreter exit the actions still registered run too (one ``atexit`` hook): 
 close was never reached is switched off all the same.
 
 SIGQUIT (Ctrl-\\) is a stop like the others: its default (a core dump) would leave a real arm's
-torque on and the trial a journal.
+torque on and the trial a journal. Ctrl-Z (SIGTSTP) suspends as usual a command with nothing
+registered (a study, an analysis: job control as ever); with something registered (a real arm,
+a sleeve, the console's terminal) it runs the actions first, so nothing is left powered and
+uncontrolled while the command is stopped, and when it is continued (``fg``) it ends as a stop
+(148): a trial with a hole in it is no trial.
 
 Exit codes (README, "Exit codes"): ``OK`` 0, ``FAULT`` 1, ``USAGE`` 2, and ``signal_exit(N)``
-= 128 + N for a command stopped by signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP, 131 SIGQUIT).
+= 128 + N for a command stopped by signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP, 131 SIGQUIT,
+148 Ctrl-Z then ``fg``).
 
 Output never ends a command: ``tolerant_output()`` makes a failed write to stdout or stderr (a
 hung-up terminal's EIO, a closed pipe's EPIPE, a full disk under a redirect) a write that is
@@ -52,6 +57,7 @@ STOP_SIGNALS: tuple[signal.Signals, ...] = tuple(
     for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT")
     if hasattr(signal, name)
 )
+SUSPEND_SIGNAL: signal.Signals | None = getattr(signal, "SIGTSTP", None)
 ACTION_TIMEOUT_S = 1.0  # the longest the handler waits for the actions, all together
 GRACE_S = 30.0  # after the first stop signal, the cleanup gets this long before a hard exit
 
@@ -221,6 +227,32 @@ def _handler(signum: int, frame: object) -> None:
     raise Stopped(signum)
 
 
+def _suspend(signum: int, frame: object) -> None:
+    """Ctrl-Z: suspend; with devices registered, switch them off first and end on continue."""
+    if not _actions or _state.first is not None:  # nothing to leave on (or already stopping)
+        _suspend_now(signum)
+        return
+    failed = run_actions()
+    for line in failed:
+        _say(f"xrm-teleop: stop action {line}")
+    _say(
+        "xrm-teleop: suspended (Ctrl-Z): every device was switched off; `fg` ends this run "
+        "(what was recorded is kept, with the resume line)"
+    )
+    _suspend_now(signum)
+    _handler(signum, frame)  # continued: the run ends as for any stop signal
+
+
+def _suspend_now(signum: int) -> None:
+    """The default action (stop until SIGCONT), with this handler back afterwards. In an
+    orphaned process group (no shell to `fg` it) the kernel discards it: no stop at all."""
+    signal.signal(signum, signal.SIG_DFL)
+    try:
+        os.kill(os.getpid(), signum)  # stopped here until continued
+    finally:
+        signal.signal(signum, _suspend)
+
+
 def stop_now(signum: int) -> None:
     """Stop as if ``signum`` had come (e.g. the terminal hung up without a SIGHUP reaching us):
     the actions run and ``Stopped`` is raised, also when a stop is already under way."""
@@ -243,6 +275,8 @@ def install(when_idle: Callable[[int], None] | None = None) -> bool:
         if signal.getsignal(sig) == signal.SIG_IGN:
             continue  # `nohup`, or a shell's background job: the user asked for it ignored
         previous[int(sig)] = signal.signal(sig, _handler)
+    if SUSPEND_SIGNAL is not None and signal.getsignal(SUSPEND_SIGNAL) != signal.SIG_IGN:
+        previous[int(SUSPEND_SIGNAL)] = signal.signal(SUSPEND_SIGNAL, _suspend)
     st.installed, st.previous, st.when_idle = True, previous, when_idle
     st.first, st.count, st.busy = None, 0, 0
     return True

@@ -10,12 +10,15 @@ wire and no USB, so this is the software's share; with ``--wire --latency-timer 
 emulator holds each reply for the wire time at 1 Mbps and the USB adapter (one frame out, the
 latency timer back), which ``devices/arm/timing.py`` estimates for a real bus.
 pypot on a pty: how many of pypot's sync writes, each read back at once, the pty itself loses
-to pypot's flushOutput (docs/ax12.md, "pypot on a pty"; over TCP the test suite loses none).
+to pypot's flushOutput (docs/ax12.md, "pypot on a pty"; over TCP the test suite loses none), and
+beside it the kernel's share alone: writes to a pty that nobody reads, each flushed (TCOFLUSH)
+10 us later, pypot's gap from one packet's write to the next packet's flush.
 Target: the exchange takes at most half the tick (room to spare for the rest of it).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -124,6 +127,34 @@ def pypot_pty_losses(n: int) -> int | None:
     return lost
 
 
+def pty_flush_losses(n: int, gap_us: float) -> int:
+    """Of ``n`` 8-byte writes to a pty's host end, each followed ``gap_us`` later by TCOFLUSH
+    (pyserial's ``flushOutput``), how many never reach the device end. Nobody reads until
+    0.5 ms after each flush: what is lost, the kernel discarded before any reader could see it.
+    """
+    import termios
+    import tty
+
+    device, host = os.openpty()
+    tty.setraw(host)
+    os.set_blocking(device, False)
+    arrived = 0
+    try:
+        for k in range(n):
+            os.write(host, bytes((0xFF, 0xFF, 0xFE, 4, 3, 32, k & 0xFF, 0)))
+            end = time.perf_counter() + gap_us / 1e6
+            while time.perf_counter() < end:
+                pass
+            termios.tcflush(host, termios.TCOFLUSH)
+            time.sleep(0.0005)
+            with contextlib.suppress(BlockingIOError):
+                arrived += len(os.read(device, 4096)) // 8
+    finally:
+        os.close(device)
+        os.close(host)
+    return n - arrived
+
+
 def run(seconds: float = 20.0) -> list[Figure]:
     from xrm_teleop.devices.arm.timing import estimate_tick_ms
 
@@ -183,6 +214,10 @@ def run(seconds: float = 20.0) -> list[Figure]:
     if lost is not None:
         out.append(
             info(s, "pypot on a pty: sync writes the pty lost to its flushOutput", lost,
-                 "ticks", "of 1,000; over TCP: 0 (tests/test_bus_clients.py)")
+                 "writes", "of 1,000; over TCP: 0 (tests/test_bus_clients.py)")
         )  # fmt: skip
+    out.append(
+        info(s, "pty alone: writes flushed 10 us later that nobody could read",
+             pty_flush_losses(1000, 10.0), "writes", "of 1,000; the kernel's share (docs/ax12.md)")
+    )  # fmt: skip
     return out

@@ -8,7 +8,7 @@ import math
 import time
 
 import pytest
-from bus_helpers import ServedBus
+from bus_helpers import ServedBus, patient
 
 from xrm_teleop.ax12 import (
     CCW_ANGLE_LIMIT,
@@ -40,13 +40,12 @@ from xrm_teleop.sim.servo import ServoConfig
 
 @pytest.fixture
 def bus():
-    b = ServedBus()
-    yield b
-    b.close()
+    with ServedBus() as b:
+        yield b
 
 
 def open_arm(bus: ServedBus, events: EventLog | None = None, **config) -> DynamixelXRM:
-    return DynamixelXRM(DxlArmConfig(port=bus.port, **config), events or EventLog())
+    return DynamixelXRM(patient(bus.port, **config), events or EventLog())
 
 
 def drive(arm: DynamixelXRM, velocity: float, seconds: float, joint: int = 0):
@@ -82,11 +81,10 @@ def test_connect_configures_every_servo_and_leaves_torque_off(bus):
 
 
 def test_a_model_mismatch_is_refused_naming_the_joint():
-    bus = ServedBus(AxBusConfig(model="AX-18A"))
-    try:
+    with ServedBus(AxBusConfig(model="AX-18A")) as bus:
         wrist = JointServo(id=3, model="AX-18A")
         with pytest.raises(DeviceError) as err:
-            DynamixelXRM(DxlArmConfig(port=bus.port, wrist=wrist), EventLog())
+            DynamixelXRM(patient(bus.port, wrist=wrist), EventLog())
         text = str(err.value)
         assert "shoulder servo (ID 1) is model number 18 (AX-18A) but the rig file says AX-12A" in (
             text
@@ -97,9 +95,7 @@ def test_a_model_mismatch_is_refused_naming_the_joint():
         # the port was given back: the right rig file connects
         all18 = {j: JointServo(id=i, model="AX-18A") for i, j in enumerate(
             ("shoulder", "elbow", "wrist", "hand"), start=1)}  # fmt: skip
-        DynamixelXRM(DxlArmConfig(port=bus.port, **all18), EventLog()).close()
-    finally:
-        bus.close()
+        DynamixelXRM(patient(bus.port, **all18), EventLog()).close()
 
 
 def test_silent_ids_wheel_mode_and_status_level_0_are_refused(bus):
@@ -142,11 +138,13 @@ def test_a_tick_writes_goals_and_reads_what_the_servos_report(bus):
         assert readings.contact is None
         assert all(math.isnan(t) for t in readings.torque_nm)
         assert readings.goal[0] == word(emu.servo(1).table, GOAL_POSITION)
-        assert abs(readings.position[0] - emu.readings.position[0]) <= 12  # <= 1 step behind
+        # what the driver read is what a physics step reported (bus.truth holds every step's)
+        assert readings.position[0] in [position for position, _ in bus.truth]
         assert 110 <= readings.voltage[0] <= 121  # 12 V less the sag under load, 0.1 V units
         assert readings.temperature == (25, 25, 25, 25)
         assert arm.q[0] > 0
-        assert 0 < max(arm.exchange_s) < 0.05  # inside the 50 ms tick (bench: 3.8 ms median)
+        # one exchange timed per tick; how long it takes is a benchmark's (make bench, "bus")
+        assert len(arm.exchange_s) == 10 and min(arm.exchange_s) > 0
     finally:
         arm.close()
     assert bus.torque() == [0, 0, 0, 0]
@@ -233,22 +231,21 @@ def test_slow_replies_inside_the_timeout_still_work(bus):
 
 
 def test_overload_is_reported_by_name_and_stops_the_arm():
-    bus = ServedBus(servo_config=ServoConfig(overload_after_s=0.3))
-    events = EventLog()
-    arm = open_arm(bus, events)
-    try:
-        arm.reset_pose()
-        with pytest.raises(ArmFault, match=r"shoulder servo \(ID 1\) reports overload"):
-            drive(arm, -1.0, 8.0)  # into the wall and on (stops at the fault, ~1.5 s)
-        error = kinds(events, "device_error")[0]
-        assert error.data["errors"] == ["overload"] and error.data["stopped"] is True
-        # it was the wall: the shoulder is past first contact (Present Position 387); once its
-        # torque is off the folded distal joints may spring it just clear, so not `contact`
-        assert bus.emu.readings.position[0] < 395
-        assert bus.torque() == [0, 0, 0, 0]
-    finally:
-        arm.close()
-        bus.close()
+    with ServedBus(servo_config=ServoConfig(overload_after_s=0.3)) as bus:
+        events = EventLog()
+        arm = open_arm(bus, events)
+        try:
+            arm.reset_pose()
+            with pytest.raises(ArmFault, match=r"shoulder servo \(ID 1\) reports overload"):
+                drive(arm, -1.0, 8.0)  # into the wall and on (stops at the fault, ~1.5 s)
+            error = kinds(events, "device_error")[0]
+            assert error.data["errors"] == ["overload"] and error.data["stopped"] is True
+            # it was the wall: the shoulder is past first contact (Present Position 387); once its
+            # torque is off the folded distal joints may spring it just clear, so not `contact`
+            assert bus.emu.readings.position[0] < 395
+            assert bus.torque() == [0, 0, 0, 0]
+        finally:
+            arm.close()
 
 
 def test_a_voltage_error_is_reported_by_name_and_does_not_stop(bus):
@@ -283,31 +280,32 @@ def test_a_trial_on_the_real_arm_keeps_its_rows_when_the_arm_stops(tmp_path):
     from xrm_teleop.experiment.recording import TrialRecorder
     from xrm_teleop.trial_file import read_trial_table
 
-    bus = ServedBus(servo_config=ServoConfig(overload_after_s=0.3))
-    events = EventLog()
-    arm = open_arm(bus, events)
-    try:
-        script = ScriptedInput(lambda t: (-1.0, 0.0))
-        rig = Rig(input=script, controller=Controller(), arm=arm, events=events)
-        rig.recorder = TrialRecorder(tmp_path / "01-training", {"task": "training"}, rerun=False)
-        rig.reset_pose()
-        with pytest.raises(ArmFault):
-            run_trial(rig, 200, RealTimeClock())
-        columns, meta = read_trial_table(tmp_path / "01-training.parquet")
-        assert meta["complete"] is False
-        assert 10 < len(columns["tick"]) < 200
-        assert all(c is None for c in columns["contact"])
-        assert bus.torque() == [0, 0, 0, 0]
-        assert kinds(events, "task_end")[0].data["complete"] is False
-    finally:
-        arm.close()
-        bus.close()
+    with ServedBus(servo_config=ServoConfig(overload_after_s=0.3)) as bus:
+        events = EventLog()
+        arm = open_arm(bus, events)
+        try:
+            script = ScriptedInput(lambda t: (-1.0, 0.0))
+            rig = Rig(input=script, controller=Controller(), arm=arm, events=events)
+            rig.recorder = TrialRecorder(
+                tmp_path / "01-training", {"task": "training"}, rerun=False
+            )
+            rig.reset_pose()
+            with pytest.raises(ArmFault):
+                run_trial(rig, 200, RealTimeClock())
+            columns, meta = read_trial_table(tmp_path / "01-training.parquet")
+            assert meta["complete"] is False
+            assert 10 < len(columns["tick"]) < 200
+            assert all(c is None for c in columns["contact"])
+            assert bus.torque() == [0, 0, 0, 0]
+            assert kinds(events, "task_end")[0].data["complete"] is False
+        finally:
+            arm.close()
 
 
 # ---- the dry run, the range capture, the timing model --------------------------------------------
 def test_check_prints_every_register_and_touches_nothing(bus):
     before = [bytes(s.table[:36]) for s in bus.emu.bus]
-    report = check_arm(DxlArmConfig(port=bus.port), rounds=5)
+    report = check_arm(patient(bus.port), rounds=5)
     assert report.ok, report.problems
     text = report.text()
     for name in ("Model Number", "Torque Enable", "Present Load", "Punch"):
@@ -318,15 +316,12 @@ def test_check_prints_every_register_and_touches_nothing(bus):
 
 
 def test_check_names_what_is_wrong():
-    bus = ServedBus(AxBusConfig(model="AX-18A", ids=(1, 2, 3, 5)))
-    try:
-        report = check_arm(DxlArmConfig(port=bus.port), rounds=1)
+    with ServedBus(AxBusConfig(model="AX-18A", ids=(1, 2, 3, 5))) as bus:
+        report = check_arm(patient(bus.port), rounds=1)
         assert not report.ok
         text = report.text()
         assert "shoulder servo (ID 1) is model number 18 (AX-18A)" in text
         assert "hand servo (ID 4) does not answer" in text
-    finally:
-        bus.close()
 
 
 class ScriptedBus:

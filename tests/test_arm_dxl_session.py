@@ -11,12 +11,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from bus_helpers import ServedBus
+from bus_helpers import ServedBus, patient, patient_rig
 
 from xrm_teleop.analysis.load import read_trial
 from xrm_teleop.analysis.metrics import trial_metrics
 from xrm_teleop.cli import main
-from xrm_teleop.devices.arm.config import DxlArmConfig
 from xrm_teleop.devices.arm.xrm import DynamixelXRM
 from xrm_teleop.errors import ConfigError
 from xrm_teleop.events import EventLog
@@ -31,12 +30,13 @@ REPO = Path(__file__).resolve().parent.parent
 
 @pytest.fixture
 def bus():
-    b = ServedBus()
-    yield b
-    b.close()
+    with ServedBus() as b:
+        yield b
 
 
 def options(tmp_path: Path, name: str, **kw) -> SessionOptions:
+    """A quiet session; its rig file's [arm] waits for replies as ``bus_helpers.patient``."""
+    kw.setdefault("rig_path", patient_rig(tmp_path))
     return SessionOptions(
         subject="sim-02",
         input_spec="sim:sim-02",
@@ -74,7 +74,7 @@ def test_a_session_on_the_bus_writes_the_simulated_arms_columns(bus, tmp_path):
 def test_a_wall_to_wall_sweep_on_the_bus_touches_the_same_bins(bus):
     sim = run_sweep(4.0, 4.0, 1.0, seed=0)  # one cycle: 2 s each way, both walls
     sim_bins = set(np.unique(sim["shoulder_position"][sim["contact"]] // 32).tolist())
-    arm = DynamixelXRM(DxlArmConfig(port=bus.port), EventLog())
+    arm = DynamixelXRM(patient(bus.port), EventLog())
     try:
         start = len(bus.truth)
         cols = run_sweep(4.0, 4.0, 1.0, seed=0, arm_stage=arm)
@@ -116,13 +116,14 @@ def test_a_servo_that_stops_answering_ends_the_session_with_the_data_kept(bus, t
     assert f"--arm dxl:{bus.port}" in resume
 
 
-def test_the_dry_run_from_the_command_line(bus, capsys):
-    assert main(["session", "--subject", "S01", "--arm", f"dxl:{bus.port}", "--check"]) == 0
+def test_the_dry_run_from_the_command_line(bus, capsys, tmp_path):
+    arm = ["--arm", f"dxl:{bus.port}", "--rig", str(patient_rig(tmp_path))]
+    assert main(["session", "--subject", "S01", *arm, "--check"]) == 0
     out = capsys.readouterr().out
     assert "Present Position" in out and "ok: torque was not touched" in out
     assert bus.torque() == [0, 0, 0, 0]
-    assert main(["sweep", "--arm", f"dxl:{bus.port}", "--check"]) == 0
-    assert main(["calibrate", "--arm", f"dxl:{bus.port}", "--check"]) == 0
+    assert main(["sweep", *arm, "--check"]) == 0
+    assert main(["calibrate", *arm, "--check"]) == 0
     assert main(["sweep", "--check"]) == 1
     assert "--check looks at a real arm" in capsys.readouterr().err
     assert main(["calibrate", "--check"]) == 1
@@ -161,8 +162,7 @@ def test_view_is_refused_with_a_real_arm(bus, tmp_path):
 
 def test_an_overload_in_a_session_stops_it_with_the_data_kept(tmp_path):
 
-    bus = ServedBus(servo_config=ServoConfig(overload_after_s=0.2))
-    try:
+    with ServedBus(servo_config=ServoConfig(overload_after_s=0.2)) as bus:
         opts = options(tmp_path, "overload", task_seconds=30.0, tasks=("training",))
         opts.arm_spec = f"dxl:{bus.port}"
         result = run_session(opts)
@@ -174,5 +174,3 @@ def test_an_overload_in_a_session_stops_it_with_the_data_kept(tmp_path):
         assert fault["kind"] == "device_error" and "reports overload" in fault["message"]
         assert bus.torque() == [0, 0, 0, 0]
         assert any(contact for _, contact in bus.truth)  # it was pushed into a wall
-    finally:
-        bus.close()

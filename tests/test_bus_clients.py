@@ -5,10 +5,11 @@ They are test-only extras (``pip install -e '.[bus-clients]'``); without them th
 Each test's e-manual facts are cited in docs/ax12.md ("Checked with other people's software").
 
 pypot flushes its output buffer before every packet; on a pty the kernel can discard a write
-that has no reply (SYNC_WRITE) when the next flush comes microseconds later, whoever reads the
-other end (docs/ax12.md, "pypot on a pty"). So pypot reads on the pty, where every packet waits
-for its reply, and writes over TCP (``socket://``), as on a real adapter where the bytes have
-left before the flush.
+that has no reply (SYNC_WRITE) when the next flush comes microseconds later, before any reader
+can see it, however fast it reads (docs/ax12.md, "pypot on a pty"). So pypot reads on the pty,
+where every packet waits for its reply, and writes over TCP (``socket://``), as on a real
+adapter where the bytes have left before the flush; on the pty, the test accounts for every
+write: those the emulator got took effect, and only those never reached it are lost.
 """
 
 from __future__ import annotations
@@ -149,6 +150,31 @@ def test_pypot_write_then_read_loop_loses_none_of_1000_writes(tcp_dxl):
             lost += 1
     assert lost == 0
     assert word(bus.servo(1).table, MOVING_SPEED) == 1000
+
+
+def test_pypot_write_then_read_on_a_pty_loses_only_what_never_reached_the_emulator(bus):
+    """The kernel's share cannot be zero on a pty (docs/ax12.md: 0-10 of 1,000 on an idle
+    2-core machine, up to hundreds under load): a write the emulator received is applied and
+    read back, every time; one it never received is what pypot sees lost."""
+    dxl = pypot_dynamixel.DxlIO(bus.port, baudrate=1_000_000, convert=False, timeout=1.0)
+    received: list[int] = []
+    sync_write = bus.emu._sync_write
+
+    def seen(params: bytes) -> None:
+        received.append(word(params, 3))  # address, length, then ID and the 2-byte value
+        sync_write(params)
+
+    bus.emu._sync_write = seen
+    n, lost = 500, []
+    try:
+        for k in range(n):
+            value = 1 + k
+            dxl.set_moving_speed({1: value})
+            if dxl.get_moving_speed((1,)) != (value,):  # every READ is answered
+                lost.append(value)
+    finally:
+        dxl.close()
+    assert received and lost == [v for v in range(1, n + 1) if v not in received]
 
 
 # ---- pyax12 ----------------------------------------------------------------------------------

@@ -105,6 +105,22 @@ def test_tcp_on_loopback_with_a_connect_per_host():
             port.close()
 
 
+def test_neither_end_of_a_tcp_bus_holds_small_packets_back():
+    """Nagle's algorithm would hold each small write until the last one is ACKed, and a
+    delayed ACK comes 40 ms later: every READ after the first in a tick would miss its reply."""
+    from xrm_teleop.devices.serial_link import open_port
+
+    with Server(Echo()) as server:
+        server.listen_tcp()
+        host = open_port(server.url, timeout_s=0.1)  # the drivers' way to open a port
+        try:
+            assert host._socket.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
+            assert until(lambda: server._client is not None)
+            assert server._client.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
+        finally:
+            host.close()
+
+
 def test_disconnect_drops_a_tcp_host_and_the_next_one_is_served():
     core = Echo()
     with Server(core) as server:

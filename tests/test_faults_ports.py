@@ -16,12 +16,11 @@ import tty
 from pathlib import Path
 
 import pytest
-from bus_helpers import ServedBus
+from bus_helpers import PATIENT_LATENCY_MS, ServedBus, patient, patient_rig
 
 from xrm_teleop.ax12 import GOAL_POSITION, PRESENT_POSITION, TORQUE_ENABLE
 from xrm_teleop.devices.arm import ArmFault, BusPortError
 from xrm_teleop.devices.arm.bus import DxlBus
-from xrm_teleop.devices.arm.config import DxlArmConfig
 from xrm_teleop.devices.arm.xrm import DynamixelXRM
 from xrm_teleop.devices.serial_link import PORT_ERRORS, PortError, describe_port_error, open_port
 from xrm_teleop.errors import DeviceError
@@ -35,9 +34,8 @@ ENV = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy"}
 
 @pytest.fixture
 def bus():
-    b = ServedBus()
-    yield b
-    b.close()
+    with ServedBus() as b:
+        yield b
 
 
 class PulledPty:
@@ -115,7 +113,7 @@ CALLS = {
 
 @pytest.mark.parametrize("call", sorted(CALLS))
 def test_every_bus_exchange_on_a_pulled_adapter_is_one_bus_port_error(bus, call):
-    dxl = DxlBus(bus.port, 1_000_000, 16.0)  # the FTDI default wait: robust on a loaded machine
+    dxl = DxlBus(bus.port, 1_000_000, PATIENT_LATENCY_MS)
     try:
         assert any(dxl.ping(1)[1].ok for _ in range(5))
         bus.server.disconnect()  # the device end closes: the host's port fails
@@ -131,7 +129,7 @@ def test_every_bus_exchange_on_a_pulled_adapter_is_one_bus_port_error(bus, call)
 @pytest.mark.parametrize("where", ["step", "reset_pose"])
 def test_the_arm_stops_on_a_pulled_adapter_and_says_to_cut_the_power(bus, where):
     events = EventLog()
-    arm = DynamixelXRM(DxlArmConfig(port=bus.port), events)
+    arm = DynamixelXRM(patient(bus.port), events)
     try:
         arm.reset_pose()
         arm.step(JointCommand(0, 0.2))
@@ -292,6 +290,7 @@ def test_a_whole_session_over_tcp_against_the_bus_emulator_command(tmp_path):
                 sys.executable, "-m", "xrm_teleop", "session", "--subject", "S01", "--input",
                 "sim:sim-01", "--arm", url, "--non-interactive", "--task-seconds", "2",
                 "--tasks", "training,no_feedback", "--no-rerun", "--subjects-dir", str(subjects),
+                "--rig", str(patient_rig(tmp_path)),  # Nagle: tests/test_emulators_serve.py
             ],  # fmt: skip
             cwd=REPO, env=ENV, capture_output=True, text=True, timeout=180,
         )  # fmt: skip
@@ -304,5 +303,5 @@ def test_a_whole_session_over_tcp_against_the_bus_emulator_command(tmp_path):
         (path,) = subjects.glob(f"S01/sessions/*/{name}")
         columns, meta = read_trial_table(path)
         assert meta["complete"] is True and len(columns["tick"]) == 40
-        assert meta["device_faults"] == []  # not one READ lost to Nagle's algorithm
+        assert meta["device_faults"] == []
     assert "did not answer" not in done.stderr

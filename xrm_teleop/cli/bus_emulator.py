@@ -184,8 +184,6 @@ def run(args: argparse.Namespace) -> int:
     core = AxBusEmulator(
         config, faults, arm_config=protocol.arm, servo_config=servo, seed=args.seed
     )
-    # the I/O thread must get the interpreter soon after bytes arrive, physics or not
-    sys.setswitchinterval(0.0005)
     try:
         with Server(core, name="bus-emulator", line_speed=core.set_line_baud) as server:
             url = start_serving(server, args)

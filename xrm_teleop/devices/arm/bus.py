@@ -5,9 +5,13 @@ what a 20 Hz control loop needs around them (docs/ax12.md, "dynamixel-sdk"):
 
 - ``BusPort``, a ``PortHandler`` that opens its port through ``serial_link.open_port``
   (exclusive, so a second program gets "busy" instead of sharing the bus; one-line errors with
-  the next step; pyserial URLs such as ``socket://`` work too) with a short read timeout. The
-  SDK opens with ``timeout=0`` and spins on ``readPort`` until a reply or its timeout: a core
-  (and the GIL) busy for the whole wait. With the timeout each read blocks in ``select``.
+  the next step; pyserial URLs such as ``socket://`` work too) and whose reads block until the
+  bytes asked for arrive or the reply's deadline passes. The SDK opens with ``timeout=0`` and
+  spins on ``readPort`` until a reply or its timeout: a core (and the GIL) busy for the whole
+  wait. Polling in 1 ms slices instead still woke the thread, and took the GIL, 1,000 times a
+  second; on a loaded 2-core machine each wake can be descheduled holding the GIL, and a bus
+  emulator in the same process (the tests) then answered late: 26-38 of 1,000 READs missed
+  their 34 ms deadline, 0-18 with the blocking read (docs/ax12.md, "Timing under load").
 - The reply timeout from the latency timer actually in use. The SDK waits
   ``2 x LATENCY_TIMER + 2 ms`` plus the packet's wire time with ``LATENCY_TIMER = 16``: right
   for a default FTDI, 8x too long for one set to 1 ms (each silent servo would cost 34 ms).
@@ -38,8 +42,6 @@ from xrm_teleop.devices.arm.protocol1 import (
 )
 from xrm_teleop.devices.serial_link import PORT_ERRORS, describe_port_error, open_port
 
-READ_POLL_S = 0.001  # longest a read blocks before the SDK checks its own timeout again
-
 
 def comm_text(result: int) -> str:
     """The SDK's words for a result code (e.g. -3001 "There is no status packet!")."""
@@ -57,13 +59,19 @@ class BusPort(PortHandler):
     def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802 (the SDK's name)
         if self.is_open:
             self.closePort()
-        self.ser = open_port(
-            self.port_name, baudrate=self.baudrate, timeout_s=READ_POLL_S, who="arm"
-        )
+        self.ser = open_port(self.port_name, baudrate=self.baudrate, timeout_s=0.0, who="arm")
         self.is_open = True
         self.ser.reset_input_buffer()
         self.tx_time_per_byte = 10_000.0 / self.baudrate  # ms per byte at 8N1
         return True
+
+    def readPort(self, length: int) -> bytes:  # noqa: N802
+        """Up to ``length`` bytes, blocking until they are all here or the reply is due."""
+        left_ms = self.packet_timeout - self.getTimeSinceStart() if self.packet_timeout else 0.0
+        timeout_s = max(0.0, left_ms / 1e3)
+        if timeout_s != self.ser.timeout:
+            self.ser.timeout = timeout_s
+        return self.ser.read(length)
 
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802
         """The SDK's reply timeout, from the latency timer in use instead of its 16 ms."""

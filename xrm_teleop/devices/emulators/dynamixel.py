@@ -29,6 +29,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -111,6 +112,12 @@ from xrm_teleop.sim.servo import ServoBank, ServoConfig
 from xrm_teleop.sim.xrm import SimulatedXRM
 
 MAX_WAIT_S = 0.02  # the longest idle_s() ever asks for, so a fault set from outside acts soon
+# While the physics runs on its thread, the interpreter switches threads at least this often:
+# the I/O thread must get it soon after bytes arrive. At CPython's default 5 ms, each of the
+# dozen hand-overs a packet needs can wait that long behind a busy thread of the same process
+# (a session's tick beside an in-process emulator): READ round trip p50 8 ms, p90 20-33 ms,
+# against 2 ms and 7-9 ms at 0.5 ms (docs/ax12.md, "Timing under load").
+SWITCH_INTERVAL_S = 0.0005
 WHEEL_LEAD_RAD = 0.05  # how far a wheel-mode servo's set point may run ahead of the horn
 BITS_PER_BYTE = 10  # 8N1
 
@@ -554,6 +561,7 @@ class AxBusEmulator:
         self._now = 0.0
         self._next_step = math.inf
         self._physics: threading.Thread | None = None
+        self._switch_interval: float | None = None  # the interpreter's, before start()
         self._stop = threading.Event()
         self.readings: ServoReadings
         self.xrm.reset_pose()
@@ -596,9 +604,12 @@ class AxBusEmulator:
 
     # -- the physics thread --------------------------------------------------------------------
     def start(self) -> None:
-        """Run the physics on its own thread, in real time, until ``close()``."""
+        """Run the physics on its own thread, in real time, until ``close()``; meanwhile the
+        interpreter switches threads every ``SWITCH_INTERVAL_S`` at most."""
         if self._physics is not None:
             return
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
         self._clock_at(self._clock())
         self._physics = threading.Thread(target=self._run_physics, name="ax-physics", daemon=True)
         self._physics.start()
@@ -664,6 +675,9 @@ class AxBusEmulator:
         self._stop.set()
         if self._physics is not None and self._physics is not threading.current_thread():
             self._physics.join(timeout=2.0)
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+            self._switch_interval = None
         self.xrm.close()
 
     # -- physics ----------------------------------------------------------------------------------

@@ -107,24 +107,32 @@ def measure(seconds: float, *options: str, wait_ms: float = 16.0) -> tuple[np.nd
     return ms, missed, len(ms)
 
 
-def pypot_pty_losses(n: int) -> int | None:
-    """Of ``n`` pypot sync writes each read back at once on a pty, how many never arrived."""
+def pypot_pty_losses(n: int) -> tuple[int, int] | None:
+    """Of ``n`` pypot sync writes each read back at once on a pty: how many never arrived, and
+    how many exchanges pypot gave up on. pypot waits 1 s for each, not its 50 ms: the figure
+    is what the pty loses, not how late a loaded machine schedules the emulator."""
     try:
         import pypot.dynamixel
+        from pypot.dynamixel.io.abstract_io import DxlError
     except ImportError:
         return None
     proc, port = _start_emulator("--return-delay", "0")
     try:
-        io = pypot.dynamixel.DxlIO(port, convert=False)
-        lost = 0
-        for k in range(n):
-            value = 1 + k % 1000
-            io.set_moving_speed({1: value})
-            lost += io.get_moving_speed((1,)) != (value,)
-        io.close()
+        io = pypot.dynamixel.DxlIO(port, convert=False, timeout=1.0)
+        lost = failed = 0
+        try:
+            for k in range(n):
+                value = 1 + k % 1000
+                try:
+                    io.set_moving_speed({1: value})
+                    lost += io.get_moving_speed((1,)) != (value,)
+                except DxlError:
+                    failed += 1
+        finally:
+            io.close()
     finally:
         _stop(proc)
-    return lost
+    return lost, failed
 
 
 def pty_flush_losses(n: int, gap_us: float) -> int:
@@ -210,11 +218,13 @@ def run(seconds: float = 20.0) -> list[Figure]:
             "over the 50 ms tick: set the latency timer to 1 ms (docs/xrm-first-contact.md)",
         )
     )
-    lost = pypot_pty_losses(1000)
-    if lost is not None:
+    pypot = pypot_pty_losses(1000)
+    if pypot is not None:
+        lost, failed = pypot
         out.append(
             info(s, "pypot on a pty: sync writes the pty lost to its flushOutput", lost,
-                 "writes", "of 1,000; over TCP: 0 (tests/test_bus_clients.py)")
+                 "writes", f"of 1,000 ({failed} exchanges failed); over TCP: 0 "
+                 "(tests/test_bus_clients.py)")
         )  # fmt: skip
     out.append(
         info(s, "pty alone: writes flushed 10 us later that nobody could read",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from pathlib import Path
 
 from xrm_teleop.ax12 import (
@@ -36,15 +37,27 @@ def patient_rig(folder: Path) -> Path:
 class ServedBus:
     """``port`` is the pty a host opens; ``truth`` holds (shoulder Present Position, contact)
     for every physics step, the ground truth a real arm's table cannot have. A context
-    manager: the emulator's threads never outlive the test, whatever fails."""
+    manager: the emulator's threads never outlive the test, whatever fails.
+
+    While it serves, the objects the test process already holds are out of the cyclic garbage
+    collector's full passes (``gc.freeze``): a full pass holds the GIL, so the emulator's
+    threads in this process answer nothing until it ends, and over the whole suite's heap one
+    took 0.2-2.5 s on a loaded 2-core machine (17 such pauses in three runs of the bus tests),
+    past any reply wait. What the test itself makes is collected as usual.
+    """
 
     def __init__(self, config: AxBusConfig | None = None, faults: BusFaults | None = None,
                  **emulator) -> None:
+        gc.freeze()
         self.truth: list[tuple[int, bool]] = []
-        self.emu = AxBusEmulator(
-            config, faults, on_step=lambda t, r: self.truth.append((r.position[0], r.contact)),
-            **emulator,
-        )
+        try:
+            self.emu = AxBusEmulator(
+                config, faults, on_step=lambda t, r: self.truth.append((r.position[0], r.contact)),
+                **emulator,
+            )
+        except BaseException:
+            gc.unfreeze()
+            raise
         self.server = Server(self.emu, name="bus", line_speed=self.emu.set_line_baud)
         self.port = self.server.open_pty()
         self.emu.start()
@@ -55,6 +68,7 @@ class ServedBus:
     def close(self) -> None:
         self.server.close()
         self.emu.close()
+        gc.unfreeze()
 
     def __enter__(self) -> ServedBus:
         return self

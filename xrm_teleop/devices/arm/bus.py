@@ -10,8 +10,8 @@ what a 20 Hz control loop needs around them (docs/ax12.md, "dynamixel-sdk"):
   spins on ``readPort`` until a reply or its timeout: a core (and the GIL) busy for the whole
   wait. Polling in 1 ms slices instead still woke the thread, and took the GIL, 1,000 times a
   second; on a loaded 2-core machine each wake can be descheduled holding the GIL, and a bus
-  emulator in the same process (the tests) then answered late: 26-38 of 1,000 READs missed
-  their 34 ms deadline, 0-18 with the blocking read (docs/ax12.md, "Timing under load").
+  emulator in the same process (the tests) then answered late: 25-59 of 1,000 READs missed
+  their 34 ms deadline, 0-43 with the blocking read (docs/ax12.md, "Timing under load").
 - The reply timeout from the latency timer actually in use. The SDK waits
   ``2 x LATENCY_TIMER + 2 ms`` plus the packet's wire time with ``LATENCY_TIMER = 16``: right
   for a default FTDI, 8x too long for one set to 1 ms (each silent servo would cost 34 ms).

@@ -10,12 +10,15 @@ wire and no USB, so this is the software's share; with ``--wire --latency-timer 
 emulator holds each reply for the wire time at 1 Mbps and the USB adapter (one frame out, the
 latency timer back), which ``devices/arm/timing.py`` estimates for a real bus.
 pypot on a pty: how many of pypot's sync writes, each read back at once, the pty itself loses
-to pypot's flushOutput (docs/ax12.md, "pypot on a pty"; over TCP the test suite loses none).
+to pypot's flushOutput (docs/ax12.md, "pypot on a pty"; over TCP the test suite loses none), and
+beside it the kernel's share alone: writes to a pty that nobody reads, each flushed (TCOFLUSH)
+10 us later, pypot's gap from one packet's write to the next packet's flush.
 Target: the exchange takes at most half the tick (room to spare for the rest of it).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -104,24 +107,60 @@ def measure(seconds: float, *options: str, wait_ms: float = 16.0) -> tuple[np.nd
     return ms, missed, len(ms)
 
 
-def pypot_pty_losses(n: int) -> int | None:
-    """Of ``n`` pypot sync writes each read back at once on a pty, how many never arrived."""
+def pypot_pty_losses(n: int) -> tuple[int, int] | None:
+    """Of ``n`` pypot sync writes each read back at once on a pty: how many never arrived, and
+    how many exchanges pypot gave up on. pypot waits 1 s for each, not its 50 ms: the figure
+    is what the pty loses, not how late a loaded machine schedules the emulator."""
     try:
         import pypot.dynamixel
+        from pypot.dynamixel.io.abstract_io import DxlError
     except ImportError:
         return None
     proc, port = _start_emulator("--return-delay", "0")
     try:
-        io = pypot.dynamixel.DxlIO(port, convert=False)
-        lost = 0
-        for k in range(n):
-            value = 1 + k % 1000
-            io.set_moving_speed({1: value})
-            lost += io.get_moving_speed((1,)) != (value,)
-        io.close()
+        io = pypot.dynamixel.DxlIO(port, convert=False, timeout=1.0)
+        lost = failed = 0
+        try:
+            for k in range(n):
+                value = 1 + k % 1000
+                try:
+                    io.set_moving_speed({1: value})
+                    lost += io.get_moving_speed((1,)) != (value,)
+                except DxlError:
+                    failed += 1
+        finally:
+            io.close()
     finally:
         _stop(proc)
-    return lost
+    return lost, failed
+
+
+def pty_flush_losses(n: int, gap_us: float) -> int:
+    """Of ``n`` 8-byte writes to a pty's host end, each followed ``gap_us`` later by TCOFLUSH
+    (pyserial's ``flushOutput``), how many never reach the device end. Nobody reads until
+    0.5 ms after each flush: what is lost, the kernel discarded before any reader could see it.
+    """
+    import termios
+    import tty
+
+    device, host = os.openpty()
+    tty.setraw(host)
+    os.set_blocking(device, False)
+    arrived = 0
+    try:
+        for k in range(n):
+            os.write(host, bytes((0xFF, 0xFF, 0xFE, 4, 3, 32, k & 0xFF, 0)))
+            end = time.perf_counter() + gap_us / 1e6
+            while time.perf_counter() < end:
+                pass
+            termios.tcflush(host, termios.TCOFLUSH)
+            time.sleep(0.0005)
+            with contextlib.suppress(BlockingIOError):
+                arrived += len(os.read(device, 4096)) // 8
+    finally:
+        os.close(device)
+        os.close(host)
+    return n - arrived
 
 
 def run(seconds: float = 20.0) -> list[Figure]:
@@ -179,10 +218,16 @@ def run(seconds: float = 20.0) -> list[Figure]:
             "over the 50 ms tick: set the latency timer to 1 ms (docs/xrm-first-contact.md)",
         )
     )
-    lost = pypot_pty_losses(1000)
-    if lost is not None:
+    pypot = pypot_pty_losses(1000)
+    if pypot is not None:
+        lost, failed = pypot
         out.append(
             info(s, "pypot on a pty: sync writes the pty lost to its flushOutput", lost,
-                 "ticks", "of 1,000; over TCP: 0 (tests/test_bus_clients.py)")
+                 "writes", f"of 1,000 ({failed} exchanges failed); over TCP: 0 "
+                 "(tests/test_bus_clients.py)")
         )  # fmt: skip
+    out.append(
+        info(s, "pty alone: writes flushed 10 us later that nobody could read",
+             pty_flush_losses(1000, 10.0), "writes", "of 1,000; the kernel's share (docs/ax12.md)")
+    )  # fmt: skip
     return out

@@ -16,12 +16,11 @@ import tty
 from pathlib import Path
 
 import pytest
-from bus_helpers import ServedBus
+from bus_helpers import PATIENT_LATENCY_MS, ServedBus, patient
 
 from xrm_teleop.ax12 import GOAL_POSITION, PRESENT_POSITION, TORQUE_ENABLE
 from xrm_teleop.devices.arm import ArmFault, BusPortError
 from xrm_teleop.devices.arm.bus import DxlBus
-from xrm_teleop.devices.arm.config import DxlArmConfig
 from xrm_teleop.devices.arm.xrm import DynamixelXRM
 from xrm_teleop.devices.serial_link import PORT_ERRORS, PortError, describe_port_error, open_port
 from xrm_teleop.errors import DeviceError
@@ -35,9 +34,8 @@ ENV = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy"}
 
 @pytest.fixture
 def bus():
-    b = ServedBus()
-    yield b
-    b.close()
+    with ServedBus() as b:
+        yield b
 
 
 class PulledPty:
@@ -115,7 +113,7 @@ CALLS = {
 
 @pytest.mark.parametrize("call", sorted(CALLS))
 def test_every_bus_exchange_on_a_pulled_adapter_is_one_bus_port_error(bus, call):
-    dxl = DxlBus(bus.port, 1_000_000, 16.0)  # the FTDI default wait: robust on a loaded machine
+    dxl = DxlBus(bus.port, 1_000_000, PATIENT_LATENCY_MS)
     try:
         assert any(dxl.ping(1)[1].ok for _ in range(5))
         bus.server.disconnect()  # the device end closes: the host's port fails
@@ -131,7 +129,7 @@ def test_every_bus_exchange_on_a_pulled_adapter_is_one_bus_port_error(bus, call)
 @pytest.mark.parametrize("where", ["step", "reset_pose"])
 def test_the_arm_stops_on_a_pulled_adapter_and_says_to_cut_the_power(bus, where):
     events = EventLog()
-    arm = DynamixelXRM(DxlArmConfig(port=bus.port), events)
+    arm = DynamixelXRM(patient(bus.port), events)
     try:
         arm.reset_pose()
         arm.step(JointCommand(0, 0.2))

@@ -117,7 +117,7 @@ def test_every_stop_signal_turns_the_real_arm_off_at_once_and_keeps_the_trial(
         wait_until(lambda: bus.torque() == [1, 1, 1, 1], 60, "torque on", proc)
         wait_until(lambda: rows_so_far(subjects) >= 20, 30, "a flushed second", proc)
         if signum in (signal.SIGINT, signal.SIGQUIT):
-            os.killpg(proc.pid, signum)  # as the terminal's Ctrl-C / Ctrl-\\ does
+            os.killpg(proc.pid, signum)  # as the terminal's Ctrl-C / Ctrl-\ does
         else:
             proc.send_signal(signum)
         out, err = proc.communicate(timeout=30)

@@ -29,16 +29,22 @@ def journals(out: Path) -> list[Path]:
     return list(out.glob("**/sessions/*/*.parquet.journal"))
 
 
-def stop_when_two_run(proc: subprocess.Popen, out: Path, signum: int) -> tuple[str, str, float]:
-    """Both workers inside a trial (a journal each), the other jobs queued: the stop."""
-    wait_until(lambda: len(journals(out)) >= 2, 180, "two sessions running", proc)
-    t0 = time.monotonic()
-    if signum in (signal.SIGINT, signal.SIGQUIT):
-        os.killpg(proc.pid, signum)  # the terminal's Ctrl-C or Ctrl-\\: study and workers
-    else:
-        proc.send_signal(signum)  # kill / a hang-up: the study alone
-    out_text, err = proc.communicate(timeout=120)
-    return out_text, err, time.monotonic() - t0
+def stop_when_two_run(argv: list[str], out: Path, signum: int) -> tuple[int, str, float]:
+    """``xrm-teleop ARGV``, stopped by ``signum`` once both workers are inside a trial (a
+    journal each) and the other jobs queued: (exit status, stderr, seconds to the end)."""
+    proc = start(argv)
+    try:
+        wait_until(lambda: len(journals(out)) >= 2, 180, "two sessions running", proc)
+        t0 = time.monotonic()
+        if signum in (signal.SIGINT, signal.SIGQUIT):
+            os.killpg(proc.pid, signum)  # the terminal's Ctrl-C or Ctrl-\: study and workers
+        else:
+            proc.send_signal(signum)  # kill / a hang-up: the study alone
+        _, err = proc.communicate(timeout=120)
+        return proc.returncode, err, time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
 
 
 def sessions_of(out: Path) -> list[Path]:
@@ -58,14 +64,9 @@ def test_a_stopped_study_starts_nothing_queued_and_resumes_where_it_stopped(tmp_
     out = tmp_path / "study"
     argv = ["study", "--n", "3", "--workers", "2", "--task-seconds", "60", "--no-rerun",
             "--out", str(out)]  # fmt: skip
-    proc = start(argv)
-    try:
-        text, err, took = stop_when_two_run(proc, out, signum)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+    code, err, took = stop_when_two_run(argv, out, signum)
     print(f"{signal.Signals(signum).name}: the study ended {took:.1f} s after the stop")
-    assert proc.returncode == 128 + signum, err
+    assert code == 128 + signum, err
     assert "Traceback" not in err
     # the two running sessions closed incomplete (plain tables), the two queued never began
     running = sessions_of(out)
@@ -145,17 +146,13 @@ def test_a_study_on_dask_stops_its_running_sessions_within_seconds(tmp_path):
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
     ) as cluster:
-        proc = start(["study", "--n", "3", "--dask", cluster.scheduler_address, "--task-seconds",
-                      "60", "--no-rerun", "--out", str(out)])  # fmt: skip
-        try:
-            text, err, took = stop_when_two_run(proc, out, signal.SIGINT)
-        finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
+        argv = ["study", "--n", "3", "--dask", cluster.scheduler_address, "--task-seconds",
+                "60", "--no-rerun", "--out", str(out)]  # fmt: skip
+        code, err, took = stop_when_two_run(argv, out, signal.SIGINT)
         print(f"dask: the study ended {took:.1f} s after Ctrl-C")
         # before: "not started: sim-01, sim-02, sim-03" at once, while both sessions ran on
         # to their end on the cluster after the study had exited
-        assert proc.returncode == 128 + signal.SIGINT, err
+        assert code == 128 + signal.SIGINT, err
         assert_stopped_in_two_running_sessions(out, err)
         tables = sorted(out.glob("**/sessions/*/*.parquet"))
         time.sleep(2.0)  # ten times the jobs' look at stop.json
@@ -180,14 +177,9 @@ def test_a_stopped_power_run_keeps_the_finished_replicates_and_resumes_the_rest(
     out = tmp_path / "power"
     argv = ["power", "--n", "2", "--replicates", "3", "--task-seconds", "20", "--workers", "2",
             "--out", str(out)]  # fmt: skip
-    proc = start(argv)
-    try:
-        text, err, took = stop_when_two_run(proc, out, signal.SIGTERM)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+    code, err, took = stop_when_two_run(argv, out, signal.SIGTERM)
     print(f"power: ended {took:.1f} s after SIGTERM")
-    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert code == 128 + signal.SIGTERM, err
     assert "Traceback" not in err and "replicate studies complete" in err
     assert "closed incomplete, their ticks kept: n=2 replicate" in err  # the two running
     assert not journals(out)  # every running session closed its table

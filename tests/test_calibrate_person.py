@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from tmux_helpers import TmuxWindows
+from tmux_helpers import CALIBRATION_MOVES, TmuxWindows
 
 from xrm_teleop.cli.calibrate import TerminalIO
 from xrm_teleop.devices.inputs.di149_calibration import SETTLE_S, load_calibration
@@ -92,17 +92,7 @@ def test_a_person_calibrates_against_the_key_driven_emulator(tmux, tmp_path):
         ),
     )
     tmux.wait_for("cal", rf"Calibrating the DI-149 on {re.escape(url)}")
-    # (prompt of the step, key for the emulated stick, what its status line says then)
-    moves = {
-        1: ("c", "at rest"),
-        2: ("l", "held LEFT"),
-        3: ("r", "held RIGHT"),
-        4: ("u", "held UP"),
-        5: ("d", "held DOWN"),
-        6: ("s", "slow circle"),
-        7: ("c", "at rest"),
-    }
-    for oks, (step, (key, status)) in enumerate(moves.items(), 1):
+    for oks, (step, (key, status)) in enumerate(CALIBRATION_MOVES.items(), 1):
         prompt = rf"Step {step}/7: .*[pP]ress Enter"
         tmux.wait_for("cal", prompt)
         if step in (1, 6):

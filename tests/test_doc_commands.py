@@ -24,7 +24,7 @@ from pathlib import Path
 import display_helpers
 import pytest
 from doc_commands import LOOK, NOT_HERE, ROOT, blocks
-from tmux_helpers import TmuxWindows
+from tmux_helpers import CALIBRATION_MOVES, TmuxWindows
 
 BLOCKS = blocks()
 WRAPPER = Path(__file__).resolve().parent / "doc_commands.py"
@@ -105,18 +105,6 @@ def dask_scheduler():
         yield cluster.scheduler_address
 
 
-# the calibration's seven steps: the emulator key that puts the stick where the step asks
-STEPS = {
-    1: ("c", "at rest"),
-    2: ("l", "held LEFT"),
-    3: ("r", "held RIGHT"),
-    4: ("u", "held UP"),
-    5: ("d", "held DOWN"),
-    6: ("s", "slow circle"),
-    7: ("c", "at rest"),
-}
-
-
 def drive(lab: dict, window: str, timeout_s: float) -> str:
     """Be the person at the block's terminal until its shell ends: Enter at every task's start
     prompt, the stick and Enter at every calibration step; the whole screen at the end."""
@@ -135,7 +123,7 @@ def drive(lab: dict, window: str, timeout_s: float) -> str:
         if done > steps:
             steps = done
             step = int(re.findall(r"Step (\d)/7", screen)[-1])
-            key, status = STEPS[step]
+            key, status = CALIBRATION_MOVES[step]
             tmux.keys("emu", key)
             tmux.wait_for("emu", rf"stick: {status}")
             tmux.keys(window, "Enter")

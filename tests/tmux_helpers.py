@@ -16,6 +16,17 @@ ROOT = Path(__file__).resolve().parent.parent
 # a terminal's auto-repeat: the first repeat after this delay, then one every REPEAT_S
 REPEAT_DELAY_S = 0.5
 REPEAT_S = 0.033
+# The DI-149 calibration's seven steps: the `di149-emulator --pattern keys` key that puts the
+# stick where the step asks, and what the emulator's status line says then.
+CALIBRATION_MOVES = {
+    1: ("c", "at rest"),
+    2: ("l", "held LEFT"),
+    3: ("r", "held RIGHT"),
+    4: ("u", "held UP"),
+    5: ("d", "held DOWN"),
+    6: ("s", "slow circle"),
+    7: ("c", "at rest"),
+}
 
 
 class Terminal:
